@@ -1,0 +1,272 @@
+"""Voxel grids in image space and their resampling to isotropic voxels.
+
+A :class:`LabelImage` is what a file holds: an integer array ``[i, j, k]`` and
+the 4x4 IJK->RAS matrix of its voxel centres (any direction, any spacing,
+left-handed allowed). A :class:`VoxelGrid` is what the planner works on: a
+boolean mask on isotropic voxels whose axes are the source image's axes
+("image space"), cropped to the structure's bounding box.
+"""
+
+from __future__ import annotations
+
+import itertools
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy import ndimage
+
+from .errors import VCPPError
+
+#: Full 3-D connectivity (faces, edges and corners) for connected components.
+CONNECTIVITY_26 = np.ones((3, 3, 3), dtype=bool)
+
+
+def _check_matrix(m: np.ndarray, what: str) -> np.ndarray:
+    m = np.asarray(m, dtype=float)
+    if m.shape != (4, 4) or not np.all(np.isfinite(m)):
+        raise VCPPError(f"{what} must be a finite 4x4 matrix, got shape {m.shape}")
+    if abs(np.linalg.det(m[:3, :3])) < 1e-12:
+        raise VCPPError(f"{what} is singular (zero spacing or parallel axes): check the image header")
+    return m
+
+
+@dataclass(frozen=True)
+class LabelImage:
+    """An integer label array with its geometry, as read from a file.
+
+    ``data[i, j, k]``; ``ijk_to_ras`` maps voxel-centre indices to RAS mm.
+    """
+
+    data: np.ndarray
+    ijk_to_ras: np.ndarray
+
+    def __post_init__(self) -> None:
+        if self.data.ndim != 3:
+            raise VCPPError(f"expected a 3-D label image, got {self.data.ndim}-D data of shape {self.data.shape}")
+        object.__setattr__(self, "ijk_to_ras", _check_matrix(self.ijk_to_ras, "IJK->RAS matrix"))
+
+    @property
+    def spacing(self) -> np.ndarray:
+        """Voxel size along i, j, k in mm."""
+        return np.linalg.norm(self.ijk_to_ras[:3, :3], axis=0)
+
+
+@dataclass(frozen=True)
+class VoxelGrid:
+    """A boolean mask on a voxel grid: ``mask[i, j, k]`` and its IJK->RAS matrix (mm)."""
+
+    mask: np.ndarray
+    ijk_to_ras: np.ndarray
+    _ras_to_ijk: np.ndarray = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        mask = np.asarray(self.mask)
+        if mask.ndim != 3:
+            raise VCPPError(f"a voxel grid needs a 3-D mask, got shape {mask.shape}")
+        object.__setattr__(self, "mask", mask.astype(bool, copy=False))
+        m = _check_matrix(self.ijk_to_ras, "IJK->RAS matrix")
+        object.__setattr__(self, "ijk_to_ras", m)
+        object.__setattr__(self, "_ras_to_ijk", np.linalg.inv(m))
+
+    # geometry -----------------------------------------------------------
+    @property
+    def shape(self) -> tuple[int, int, int]:
+        return tuple(self.mask.shape)  # type: ignore[return-value]
+
+    @property
+    def spacing(self) -> np.ndarray:
+        """Voxel size along i, j, k in mm."""
+        return np.linalg.norm(self.ijk_to_ras[:3, :3], axis=0)
+
+    @property
+    def voxel_size(self) -> float:
+        """Edge length in mm of an isotropic voxel (the mean spacing otherwise)."""
+        return float(np.mean(self.spacing))
+
+    @property
+    def voxel_volume_mm3(self) -> float:
+        return float(abs(np.linalg.det(self.ijk_to_ras[:3, :3])))
+
+    @property
+    def ras_to_ijk(self) -> np.ndarray:
+        return self._ras_to_ijk
+
+    def with_mask(self, mask: np.ndarray) -> "VoxelGrid":
+        """The same geometry with another mask of the same shape."""
+        if mask.shape != self.mask.shape:
+            raise VCPPError(f"mask shape {mask.shape} does not match grid shape {self.mask.shape}")
+        return VoxelGrid(mask, self.ijk_to_ras)
+
+    # contents -----------------------------------------------------------
+    @property
+    def voxels(self) -> int:
+        return int(np.count_nonzero(self.mask))
+
+    @property
+    def volume_ml(self) -> float:
+        return self.voxels * self.voxel_volume_mm3 / 1000.0
+
+    def indices(self) -> np.ndarray:
+        """``(n, 3)`` int indices of the voxels in the mask, in C order."""
+        return np.argwhere(self.mask)
+
+    def ijk_to_ras_points(self, ijk: np.ndarray) -> np.ndarray:
+        """RAS mm of (continuous) indices ``(..., 3)``."""
+        ijk = np.asarray(ijk, dtype=float)
+        return ijk @ self.ijk_to_ras[:3, :3].T + self.ijk_to_ras[:3, 3]
+
+    def ras_to_ijk_points(self, ras: np.ndarray) -> np.ndarray:
+        """Continuous indices of RAS points ``(..., 3)``."""
+        ras = np.asarray(ras, dtype=float)
+        return ras @ self._ras_to_ijk[:3, :3].T + self._ras_to_ijk[:3, 3]
+
+    def centers_ras(self) -> np.ndarray:
+        """``(n, 3)`` RAS mm of the centres of the voxels in the mask (order of :meth:`indices`)."""
+        return self.ijk_to_ras_points(self.indices())
+
+    def centroid_ras(self) -> np.ndarray:
+        if self.voxels == 0:
+            raise VCPPError("the mask is empty: there is no centroid")
+        return self.ijk_to_ras_points(self.indices().mean(axis=0))
+
+    def bounds_ras(self) -> np.ndarray:
+        """``[[r_min, a_min, s_min], [r_max, a_max, s_max]]`` of the voxels' outer faces."""
+        idx = self.indices()
+        if len(idx) == 0:
+            raise VCPPError("the mask is empty: there are no bounds")
+        lo, hi = idx.min(axis=0) - 0.5, idx.max(axis=0) + 0.5
+        corners = np.array(list(itertools.product(*zip(lo, hi))), dtype=float)
+        ras = self.ijk_to_ras_points(corners)
+        return np.stack([ras.min(axis=0), ras.max(axis=0)])
+
+    def contains_ras(self, ras: np.ndarray) -> np.ndarray:
+        """Whether each RAS point ``(..., 3)`` lies in a voxel of the mask (nearest voxel)."""
+        ijk = np.rint(self.ras_to_ijk_points(ras)).astype(np.int64)
+        inside = np.all((ijk >= 0) & (ijk < np.array(self.shape)), axis=-1)
+        out = np.zeros(ijk.shape[:-1], dtype=bool)
+        sel = ijk[inside]
+        out[inside] = self.mask[sel[:, 0], sel[:, 1], sel[:, 2]]
+        return out
+
+    def components(self) -> list[np.ndarray]:
+        """The connected pieces (26-connectivity), largest first, as boolean masks."""
+        labels, n = ndimage.label(self.mask, structure=CONNECTIVITY_26)
+        if n == 0:
+            return []
+        sizes = np.bincount(labels.ravel())[1:]
+        order = np.argsort(-sizes, kind="stable")
+        return [labels == (k + 1) for k in order]
+
+    def component_volumes_ml(self) -> list[float]:
+        labels, n = ndimage.label(self.mask, structure=CONNECTIVITY_26)
+        sizes = np.sort(np.bincount(labels.ravel())[1:])[::-1]
+        return [float(s * self.voxel_volume_mm3 / 1000.0) for s in sizes]
+
+
+#: Sub-samples per axis for the box filter; odd, so a fraction is never exactly one half.
+SUBSAMPLES = 3
+
+
+def _box_weights(centers_mm: np.ndarray, voxel_size: float, n_source: int, spacing: float) -> np.ndarray:
+    """``W[t, s]``: the share of target voxel ``t``'s sub-samples that fall in source voxel ``s``.
+
+    Target voxel ``t`` (centre in mm along the axis, source voxel 0 centred at
+    0) is sampled at ``SUBSAMPLES`` evenly spaced points; each point takes the
+    source voxel it lies in (nearest centre).
+    """
+    offsets = ((np.arange(SUBSAMPLES) + 0.5) / SUBSAMPLES - 0.5) * voxel_size
+    pts = centers_mm[:, None] + offsets[None, :]
+    src = np.rint(pts / spacing).astype(np.int64)
+    w = np.zeros((len(centers_mm), n_source))
+    ok = (src >= 0) & (src < n_source)
+    rows = np.broadcast_to(np.arange(len(centers_mm))[:, None], src.shape)
+    np.add.at(w, (rows[ok], src[ok]), 1.0 / SUBSAMPLES)
+    return w
+
+
+def resample_isotropic(image: LabelImage, labels: np.ndarray | list[int] | int, voxel_size: float = 1.0) -> VoxelGrid:
+    """Resample the voxels with the given label value(s) onto isotropic voxels.
+
+    The new grid keeps the source image's axis directions (image space), has
+    ``voxel_size`` mm spacing, and covers the label's bounding box plus one
+    voxel of padding: a 512 x 512 x 40 CT labelmap is never resampled whole.
+    Because the axes are shared, each new voxel's occupied fraction is a
+    separable box filter of the source (``SUBSAMPLES`` points per axis, 27 in
+    all); voxels more than half full are inside, which preserves the volume.
+    """
+    if not (np.isfinite(voxel_size) and voxel_size > 0):
+        raise VCPPError(f"voxel size must be a positive number of mm, got {voxel_size}")
+    source = np.isin(image.data, np.atleast_1d(labels))
+    idx = np.argwhere(source)
+    if len(idx) == 0:
+        raise VCPPError(f"label value(s) {list(np.atleast_1d(labels))} are not present in the image: check --label")
+    lo, hi = idx.min(axis=0), idx.max(axis=0)
+    spacing = image.spacing
+    directions = image.ijk_to_ras[:3, :3] / spacing
+    crop = source[lo[0]:hi[0] + 1, lo[1]:hi[1] + 1, lo[2]:hi[2] + 1].astype(np.float64)
+    # physical extent (mm along each axis, from source index lo) of the label's outer faces
+    length_mm = (hi - lo + 1) * spacing
+    n = np.ceil(length_mm / voxel_size).astype(int) + 2  # one voxel of padding each side
+    # centre the new grid on the label's box so rounding is shared evenly
+    first_center_mm = (length_mm - spacing) / 2 - (n - 1) * voxel_size / 2
+    frac = crop
+    for a in range(3):
+        w = _box_weights(first_center_mm[a] + voxel_size * np.arange(n[a]), voxel_size, crop.shape[a], spacing[a])
+        frac = np.moveaxis(np.tensordot(w, np.moveaxis(frac, a, 0), axes=(1, 0)), 0, a)
+    mask = frac > 0.5
+    m = np.eye(4)
+    m[:3, :3] = directions * voxel_size
+    m[:3, 3] = image.ijk_to_ras[:3, :3] @ (lo + first_center_mm / spacing) + image.ijk_to_ras[:3, 3]
+    return VoxelGrid(mask, m)
+
+
+def resample_onto(grid: VoxelGrid, reference: VoxelGrid, transform_ras: np.ndarray | None = None) -> VoxelGrid:
+    """Nearest-voxel resampling of ``grid``'s mask onto ``reference``'s geometry through RAS.
+
+    ``transform_ras`` (4x4, optional) maps ``grid``'s RAS into ``reference``'s RAS.
+    """
+    t = np.eye(4) if transform_ras is None else _check_matrix(transform_ras, "transform")
+    # reference ijk -> reference ras -> grid ras -> grid ijk
+    m = grid.ras_to_ijk @ np.linalg.inv(t) @ reference.ijk_to_ras
+    ii, jj, kk = np.meshgrid(*(np.arange(s) for s in reference.shape), indexing="ij")
+    pts = np.stack([ii, jj, kk], axis=-1).reshape(-1, 3).astype(float)
+    src = np.rint(pts @ m[:3, :3].T + m[:3, 3]).astype(np.int64)
+    ok = np.all((src >= 0) & (src < np.array(grid.shape)), axis=1)
+    out = np.zeros(len(pts), dtype=bool)
+    s = src[ok]
+    out[ok] = grid.mask[s[:, 0], s[:, 1], s[:, 2]]
+    return reference.with_mask(out.reshape(reference.shape))
+
+
+def select_component(grid: VoxelGrid, component: str | int = "largest") -> tuple[VoxelGrid, list[str]]:
+    """Keep one connected piece of the mask; return it and warnings for what was dropped.
+
+    ``component``: ``"largest"`` (default), ``"all"`` (keep every piece), or the
+    1-based rank of a piece by size.
+    """
+    pieces = grid.components()
+    warnings: list[str] = []
+    if len(pieces) <= 1 or component == "all":
+        if len(pieces) > 1:
+            warnings.append(f"the mask has {len(pieces)} disconnected pieces; all are kept as requested")
+        return grid, warnings
+    vols = [float(p.sum() * grid.voxel_volume_mm3 / 1000) for p in pieces]
+    if component == "largest":
+        rank = 1
+    else:
+        try:
+            rank = int(component)
+        except (TypeError, ValueError):
+            raise VCPPError(f"component must be 'largest', 'all' or a piece number, got {component!r}") from None
+        if not 1 <= rank <= len(pieces):
+            raise VCPPError(f"component {rank} does not exist: the mask has {len(pieces)} pieces ({_fmt_vols(vols)} ml)")
+    dropped = [f"#{k + 1} {v:.2f} ml" for k, v in enumerate(vols) if k != rank - 1]
+    warnings.append(
+        f"the mask has {len(pieces)} disconnected pieces; keeping #{rank} ({vols[rank - 1]:.2f} ml), "
+        f"leaving out {', '.join(dropped)} (choose with --component N or --component all)"
+    )
+    return grid.with_mask(pieces[rank - 1]), warnings
+
+
+def _fmt_vols(vols: list[float]) -> str:
+    return ", ".join(f"{v:.2f}" for v in vols)
