@@ -1,0 +1,118 @@
+"""The paper's metrics (Section IV-C) and the clinical measures, the same code for every planner.
+
+* ``coverage``: visited voxels / all hematoma voxels (the paper's fcov of the
+  plan); ``coverage_shrunk``: visited / margin-shrunk voxels.
+* ``dist_q``: Eq. (11), the sum of ``|q_{i+1} - q_i|`` (Euclidean norm of
+  (dbeta1 mm, dbeta2 mm, dalpha rad), alpha wrapped when free); ``cost_sum``:
+  the sum of the weighted cost of Eq. (10).
+* ``dist_r3``: the tip's path length (mm) under synchronous point-to-point
+  motion, through forward kinematics, as a sum of chords no longer than
+  ``TIP_STEP_MM`` (converged to well under 0.1 %; see the tests).
+* ``est_time_s``: each move at the actuator velocity limits, the slowest joint
+  setting the pace.
+* ``swept_coverage``: hematoma voxels within ``aspiration_radius`` mm of the
+  sampled tip path; ``predicted_residual_ml``: what that leaves, flagged
+  against the clinical target of at most 15 ml (MISTIE III, ENRICH).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy import ndimage
+
+from .entry import transform_points
+from .planner import Plan
+from .checks import path_length
+from .reachability import Reachability, Workspace, motion_instants
+
+#: Bound on the tip displacement between samples of the tip path (mm).
+TIP_STEP_MM = 0.05
+#: Clinical residual target (ml): MISTIE III and ENRICH aimed at <= 15 ml left.
+RESIDUAL_TARGET_ML = 15.0
+
+
+def tip_path(ws: Workspace, q: np.ndarray, step: float) -> np.ndarray:
+    """Robot-frame tip samples along every synchronous move of ``q``, at most ``step`` mm apart."""
+    q = np.atleast_2d(q)
+    if len(q) < 2:
+        return ws.robot.fk(q)
+    qa, qb = q[:-1], q[1:]
+    counts = np.maximum(motion_instants(ws.robot, qa, qb, step), 2)
+    starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
+    owner = np.repeat(np.arange(len(counts)), counts)
+    t = (np.arange(len(owner)) - starts[owner]) / (counts[owner] - 1)
+    dq = qb - qa
+    dq[:, 2] = ws.robot.angle_difference(qa[:, 2], qb[:, 2])
+    return ws.robot.fk(qa[owner] + t[:, None] * dq[owner])
+
+
+def tip_path_length(ws: Workspace, q: np.ndarray, step: float = TIP_STEP_MM) -> float:
+    """distR3: the tip's path length (mm) under synchronous point-to-point motion, chords at most ``step``."""
+    q = np.ascontiguousarray(np.atleast_2d(q), dtype=float)
+    if len(q) < 2:
+        return 0.0
+    r = ws.robot
+    qa, qb = np.ascontiguousarray(q[:-1]), np.ascontiguousarray(q[1:])
+    counts = np.maximum(motion_instants(r, qa, qb, step), 2)
+    dalpha = np.ascontiguousarray(r.angle_difference(qa[:, 2], qb[:, 2]))
+    return float(path_length(qa, qb, dalpha, counts, r.Ls1, r.Ls2, r.Lc, r.kappa))
+
+
+def swept_mask(ws: Workspace, tip_ras: np.ndarray, radius_mm: float) -> np.ndarray:
+    """Hematoma voxels whose centre lies within ``radius_mm`` of a sampled tip position."""
+    grid = ws.hematoma
+    mark = np.zeros(grid.shape, dtype=bool)
+    ijk = np.rint(grid.ras_to_ijk_points(tip_ras)).astype(np.int64)
+    ok = np.all((ijk >= 0) & (ijk < np.array(grid.shape)), axis=1)
+    mark[tuple(ijk[ok].T)] = True
+    if not mark.any():
+        return mark
+    if radius_mm <= 0:
+        return mark & grid.mask
+    # distance from each voxel centre to the nearest marked voxel centre, minus the sub-voxel rounding
+    dist = ndimage.distance_transform_edt(~mark, sampling=grid.spacing)
+    return (dist <= radius_mm) & grid.mask
+
+
+def compute_metrics(ws: Workspace, reach: Reachability, plan: Plan, aspiration_radius: float = 2.0) -> dict:
+    """All metrics of a plan (see the module docstring). Pure function of its inputs."""
+    q = plan.q
+    robot = ws.robot
+    visits = [i for i, k in enumerate(plan.kind) if k != "via"]
+    visited_voxels = {tuple(v) for v in plan.voxel[visits]} if visits else set()
+    n_h = ws.hematoma.voxels
+    n_t = ws.tips.voxels
+    if len(q) >= 2:
+        dist_q = float(robot.joint_distance(q[:-1], q[1:]).sum())
+        cost_sum = float(robot.cost(q[:-1], q[1:], plan.params.weights).sum())
+        est_time = float(robot.move_time(q[:-1], q[1:]).sum())
+    else:
+        dist_q = cost_sum = est_time = 0.0
+    dist_r3 = tip_path_length(ws, q) if len(q) else 0.0
+    pts = tip_path(ws, q, ws.hematoma.voxel_size / 2) if len(q) else np.zeros((0, 3))
+    swept = swept_mask(ws, transform_points(ws.robot_to_ras, pts), aspiration_radius) if len(pts) else np.zeros(ws.hematoma.shape, bool)
+    swept_ml = float(swept.sum() * ws.hematoma.voxel_volume_mm3 / 1000)
+    residual = ws.hematoma.volume_ml - swept_ml
+    return {
+        "coverage": len(visited_voxels) / n_h if n_h else 0.0,
+        "coverage_shrunk": len(visited_voxels) / n_t if n_t else 0.0,
+        "reachable_fraction": reach.fraction,
+        "reachable_voxels": reach.reachable_voxels,
+        "unreachable": reach.counts(),
+        "voxels": n_h,
+        "shrunk_voxels": n_t,
+        "visits": len(visits),
+        "via_points": len(q) - len(visits),
+        "waypoints": len(q),
+        "dist_q": dist_q,
+        "cost_sum": cost_sum,
+        "dist_r3": dist_r3,
+        "est_time_s": est_time,
+        "aspiration_radius_mm": float(aspiration_radius),
+        "swept_coverage": float(swept.sum() / n_h) if n_h else 0.0,
+        "predicted_residual_ml": float(residual),
+        "residual_target_ml": RESIDUAL_TARGET_ML,
+        "residual_within_target": bool(residual <= RESIDUAL_TARGET_ML),
+        "hematoma_ml": ws.hematoma.volume_ml,
+        "shrunk_ml": ws.tips.volume_ml,
+    }

@@ -1,0 +1,322 @@
+"""Reachable space (Section II-B3, III-C): which voxels the tip can visit, and why not the others.
+
+A configuration is *valid* when it is within the joint limits, the straight
+tubes on the entry axis stay inside the allowed volume from the point where
+the axis enters it (``z_in``) up to the outer tube tip ``l1`` (the outer tube
+may pass through tissue only before ``z_in``), and the exposed curved tube
+stays inside the allowed volume, checked on the backbone at a spacing finer
+than a voxel. The *allowed* volume is the body volume (the hematoma by
+default, or the margin-shrunk hematoma) minus every obstacle dilated by its
+clearance.
+
+A voxel of the margin-shrunk hematoma is *reachable* when its IK configuration
+is valid. Motion between two valid configurations is checked by sampling the
+synchronous point-to-point motion finely enough that no backbone point moves
+more than the sampling step between instants.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy import ndimage
+
+from .entry import EntryFrame, transform_points
+from .errors import VCPPError
+from .grid import VoxelGrid
+from .margin import MarginResult
+from .checks import HAVE_NUMBA, configs_inside, moves_inside
+from .robot import Robot
+
+REASONS = ("joint_limits", "tube_outside_volume", "axis_misses_volume")
+_CHUNK = 4096
+
+
+@dataclass(frozen=True)
+class Obstacle:
+    """A structure to avoid (vessel, ventricle): its mask and a clearance (mm)."""
+
+    name: str
+    grid: VoxelGrid
+    clearance: float = 0.0
+    _forbidden: VoxelGrid | None = field(default=None, repr=False, compare=False)
+
+    def forbidden(self) -> VoxelGrid:
+        """The obstacle dilated by its clearance, on a padded copy of its grid."""
+        if self._forbidden is None:
+            pad = int(np.ceil(self.clearance / self.grid.spacing.min())) + 1
+            mask = np.pad(self.grid.mask, pad)
+            m = self.grid.ijk_to_ras.copy()
+            m[:3, 3] = m[:3, :3] @ np.full(3, -pad) + m[:3, 3]
+            if self.clearance > 0:
+                dist = ndimage.distance_transform_edt(~mask, sampling=self.grid.spacing)
+                mask = dist <= self.clearance + 1e-9
+            object.__setattr__(self, "_forbidden", VoxelGrid(mask, m))
+        return self._forbidden  # type: ignore[return-value]
+
+
+@dataclass
+class Workspace:
+    """Everything a planner needs about the robot in this patient.
+
+    ``tips``: the margin-shrunk hematoma (where the tip may go);
+    ``hematoma``: the whole hematoma; ``body``: where the tube body must stay
+    (one of the two). ``robot_to_ras``: 4x4 robot frame -> RAS. ``step``:
+    backbone sampling spacing (mm), half a voxel by default.
+    """
+
+    robot: Robot
+    frame: EntryFrame
+    hematoma: VoxelGrid
+    tips: VoxelGrid
+    body: VoxelGrid
+    obstacles: list[Obstacle]
+    step: float
+    robot_to_ras: np.ndarray = field(init=False)
+    z_in: float = field(init=False)
+    z_out: float = field(init=False)
+    _robot_to_body_ijk: np.ndarray = field(init=False, repr=False)
+    _obstacle_masks: list[np.ndarray] = field(init=False, repr=False)
+    allowed: np.ndarray = field(init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        self.robot_to_ras = self.frame.robot_to_ras()
+        self._robot_to_body_ijk = self.body.ras_to_ijk @ self.robot_to_ras
+        # obstacles (dilated by their clearance) sampled at the body grid's voxel centres
+        centers = self.body.ijk_to_ras_points(np.argwhere(np.ones(self.body.shape, bool)))
+        self._obstacle_masks = [ob.forbidden().contains_ras(centers).reshape(self.body.shape) for ob in self.obstacles]
+        self.allowed = self.body.mask.copy()
+        for m in self._obstacle_masks:
+            self.allowed &= ~m
+        self.z_in, self.z_out = self._axis_interval()
+
+    # ------------------------------------------------------------- regions --
+    def _allowed_robot(self, pts_robot: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """For robot-frame points ``(..., 3)``: inside the body, and the index of the obstacle hit (-1 none)."""
+        m = self._robot_to_body_ijk
+        ijk = np.rint(pts_robot @ m[:3, :3].T + m[:3, 3]).astype(np.int64)
+        shape = np.array(self.body.shape)
+        ok = np.all((ijk >= 0) & (ijk < shape), axis=-1)
+        inside = np.zeros(ijk.shape[:-1], dtype=bool)
+        sel = ijk[ok]
+        inside[ok] = self.body.mask[sel[:, 0], sel[:, 1], sel[:, 2]]
+        hit = np.full(ijk.shape[:-1], -1, dtype=np.int64)
+        if self.obstacles:
+            ras = transform_points(self.robot_to_ras, pts_robot)
+            for n, ob in enumerate(self.obstacles):
+                h = ob.forbidden().contains_ras(ras)
+                hit = np.where((hit < 0) & h, n, hit)
+        return inside, hit
+
+    def _axis_interval(self) -> tuple[float, float]:
+        """Where the entry axis first enters the allowed volume, and where it next leaves it (robot z, mm)."""
+        z = np.arange(0.0, self.robot.Ls2 + self.robot.r * 2 + self.step, self.step / 2)
+        pts = np.stack([np.zeros_like(z), np.zeros_like(z), z], axis=-1)
+        inside, hit = self._allowed_robot(pts)
+        allowed = inside & (hit < 0)
+        if not allowed.any():
+            return float("nan"), float("nan")
+        first = int(np.argmax(allowed))
+        # obstacles on the straight path through tissue refuse the trajectory
+        skull = self.frame.standoff
+        before = (z >= skull) & (z <= z[first]) & (hit >= 0)
+        if before.any():
+            name = self.obstacles[int(hit[before][0])].name
+            raise VCPPError(
+                f"the trajectory's straight part crosses '{name}' (within its "
+                f"{self.obstacles[int(hit[before][0])].clearance:g} mm clearance) before reaching the hematoma: "
+                "choose another entry point or target"
+            )
+        after = np.nonzero(~allowed[first:])[0]
+        last = first + (int(after[0]) - 1 if len(after) else len(z) - 1 - first)
+        return float(z[first]), float(z[last])
+
+    @property
+    def axis_enters(self) -> bool:
+        return bool(np.isfinite(self.z_in))
+
+    def retraction_point_ras(self) -> np.ndarray | None:
+        """RAS mm of the point where the entry axis enters the allowed volume (the planner's retraction point)."""
+        if not self.axis_enters:
+            return None
+        return transform_points(self.robot_to_ras, np.array([0.0, 0.0, self.z_in]))
+
+    def exit_point_ras(self) -> np.ndarray | None:
+        if not self.axis_enters:
+            return None
+        return transform_points(self.robot_to_ras, np.array([0.0, 0.0, self.z_out]))
+
+    # ---------------------------------------------------------- validity --
+    @property
+    def curve_samples(self) -> int:
+        return int(np.ceil(self.robot.Lc / self.step)) + 1
+
+    def inside(self, q: np.ndarray, mask: np.ndarray | None = None) -> np.ndarray:
+        """Per configuration ``(n, 3)``: the straight tubes from ``z_in`` to ``l1`` and the curved
+        tube lie in ``mask`` (a boolean array on the body grid; default the allowed volume)."""
+        q = np.ascontiguousarray(np.nan_to_num(np.atleast_2d(np.asarray(q, float))))
+        mask = self.allowed if mask is None else mask
+        if not self.axis_enters:
+            return np.zeros(len(q), dtype=bool)
+        r = self.robot
+        if HAVE_NUMBA:
+            return configs_inside(q, r.Ls1, r.Ls2, r.Lc, r.kappa, self._robot_to_body_ijk, mask,
+                                  self.curve_samples, self.step, self.z_out)
+        return self.inside_numpy(q, mask)
+
+    def inside_numpy(self, q: np.ndarray, mask: np.ndarray | None = None) -> np.ndarray:
+        """:meth:`inside` in plain numpy (the fallback without numba, and the tests' second method)."""
+        q = np.nan_to_num(np.atleast_2d(np.asarray(q, float)))
+        mask = self.allowed if mask is None else mask
+        out = np.zeros(len(q), dtype=bool)
+        if not self.axis_enters:
+            return out
+        m = self._robot_to_body_ijk
+        shape = np.array(mask.shape)
+        for s in range(0, len(q), _CHUNK):
+            pts = self.robot.curve(q[s:s + _CHUNK], self.curve_samples)
+            ijk = np.rint(pts @ m[:3, :3].T + m[:3, 3]).astype(np.int64)
+            ok = np.all((ijk >= 0) & (ijk < shape), axis=-1)
+            ins = np.zeros(ok.shape, dtype=bool)
+            sel = ijk[ok]
+            ins[ok] = mask[sel[:, 0], sel[:, 1], sel[:, 2]]
+            out[s:s + _CHUNK] = ins.all(axis=1)
+        l1, _ = self.robot.lengths(q)
+        return out & (l1 <= self.z_out + 1e-9)
+
+    def valid(self, q: np.ndarray) -> np.ndarray:
+        """Whether each configuration is valid (limits, tube inside the allowed volume)."""
+        q = np.atleast_2d(np.asarray(q, float))
+        return self.robot.within_limits(np.nan_to_num(q, nan=1e30)) & self.inside(q)
+
+    def reasons(self, q: np.ndarray) -> np.ndarray:
+        """Per configuration: ``""`` when valid, else ``joint_limits``, ``tube_outside_volume``
+        or ``obstacle:<name>`` (the first obstacle that blocks it)."""
+        q = np.atleast_2d(np.asarray(q, float))
+        reason = np.full(len(q), "", dtype=object)
+        if not self.axis_enters:
+            reason[:] = "axis_misses_volume"
+            return reason
+        limits = self.robot.within_limits(np.nan_to_num(q, nan=1e30))
+        reason[~limits] = "joint_limits"
+        cand = np.nonzero(limits)[0]
+        ok = self.inside(q[cand])
+        bad = cand[~ok]
+        if len(bad) and self.obstacles:
+            in_body = self.inside(q[bad], self.body.mask)
+            reason[bad[~in_body]] = "tube_outside_volume"
+            rest = bad[in_body]
+            for ob, om in zip(self.obstacles, self._obstacle_masks):
+                if len(rest) == 0:
+                    break
+                hit = ~self.inside(q[rest], self.body.mask & ~om)
+                reason[rest[hit]] = f"obstacle:{ob.name}"
+                rest = rest[~hit]
+            # blocked only by the obstacles together (never alone): name them all
+            reason[rest] = "obstacle:" + "+".join(ob.name for ob in self.obstacles)
+        else:
+            reason[bad] = "tube_outside_volume"
+        return reason
+
+    def motion_instants(self, q_from: np.ndarray, q_to: np.ndarray) -> np.ndarray:
+        """Instants to sample synchronous moves so no backbone point moves more than ``step`` between them.
+
+        A backbone point moves at most ``|dl1| + |dl2| + d_max |dalpha|`` over a
+        move, ``d_max`` the larger end's tip distance from the axis (the radial
+        offset grows along the curve and with ``l2`` up to ``l2 = r pi``).
+        """
+        q_from, q_to = np.atleast_2d(q_from), np.atleast_2d(q_to)
+        return motion_instants(self.robot, q_from, q_to, self.step)
+        return np.ceil(bound / self.step).astype(np.int64) + 1
+
+    def motions_valid(self, q_from: np.ndarray, q_to: np.ndarray) -> np.ndarray:
+        """Whether each synchronous move ``q_from[i] -> q_to[i]`` keeps the robot valid at every sampled instant."""
+        q_from = np.ascontiguousarray(np.atleast_2d(np.asarray(q_from, float)))
+        q_to = np.ascontiguousarray(np.atleast_2d(np.asarray(q_to, float)))
+        if len(q_from) == 0:
+            return np.zeros(0, dtype=bool)
+        ends = self.valid(q_from) & self.valid(q_to)
+        counts = self.motion_instants(q_from, q_to)
+        dalpha = np.ascontiguousarray(self.robot.angle_difference(q_from[:, 2], q_to[:, 2]))
+        r = self.robot
+        if HAVE_NUMBA:
+            between = moves_inside(q_from, q_to, dalpha, counts, r.Ls1, r.Ls2, r.Lc, r.kappa,
+                                   self._robot_to_body_ijk, self.allowed, self.curve_samples, self.step, self.z_out)
+            return ends & between
+        starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
+        owner = np.repeat(np.arange(len(counts)), counts)
+        t = (np.arange(len(owner)) - starts[owner]) / np.maximum(counts[owner] - 1, 1)
+        dq = q_to - q_from
+        dq[:, 2] = dalpha
+        ok = self.valid(q_from[owner] + t[:, None] * dq[owner])
+        return ends & np.logical_and.reduceat(ok, starts)
+
+    def motion_valid(self, q_from: np.ndarray, q_to: np.ndarray) -> bool:
+        return bool(self.motions_valid(np.asarray(q_from)[None], np.asarray(q_to)[None])[0])
+
+
+def motion_instants(robot: Robot, q_from: np.ndarray, q_to: np.ndarray, step: float) -> np.ndarray:
+    """Samples per synchronous move (ends included) so no backbone point moves more than ``step`` mm between two."""
+    l1a, l2a = robot.lengths(q_from)
+    l1b, l2b = robot.lengths(q_to)
+    da = np.abs(robot.angle_difference(q_from[..., 2], q_to[..., 2]))
+    d_max = robot.radial_offset(np.maximum(np.clip(l2a, 0, None), np.clip(l2b, 0, None)))
+    bound = np.abs(l1b - l1a) + np.abs(l2b - l2a) + d_max * da
+    return np.ceil(bound / step).astype(np.int64) + 1
+
+
+@dataclass
+class Reachability:
+    """Reachable voxels of the tip volume, their configurations, and why the others are not."""
+
+    indices: np.ndarray  # (n, 3) tip-volume voxel indices (all of them)
+    tips_ras: np.ndarray  # (n, 3) their centres
+    q: np.ndarray  # (n, 3) IK configurations (NaN where there is none)
+    reachable: np.ndarray  # (n,) bool
+    reason: np.ndarray  # (n,) object: "" when reachable
+    hematoma_voxels: int
+
+    @property
+    def reachable_voxels(self) -> int:
+        return int(self.reachable.sum())
+
+    @property
+    def fraction(self) -> float:
+        """The paper's ``fcov`` estimate: reachable voxels / all hematoma voxels."""
+        return self.reachable_voxels / self.hematoma_voxels if self.hematoma_voxels else 0.0
+
+    def counts(self) -> dict[str, int]:
+        vals, cnt = np.unique(self.reason[~self.reachable], return_counts=True)
+        return {str(v): int(c) for v, c in zip(vals, cnt)}
+
+
+def build_workspace(
+    hematoma: VoxelGrid,
+    margin: MarginResult,
+    robot: Robot,
+    frame: EntryFrame,
+    body: str = "hematoma",
+    obstacles: list[Obstacle] | None = None,
+    step: float | None = None,
+) -> Workspace:
+    """Assemble a :class:`Workspace`; ``body`` is ``"hematoma"`` (default) or ``"shrunk"``."""
+    if body not in ("hematoma", "shrunk"):
+        raise VCPPError(f"body volume must be 'hematoma' or 'shrunk', got {body!r}")
+    if margin.grid.shape != hematoma.shape or not np.allclose(margin.grid.ijk_to_ras, hematoma.ijk_to_ras):
+        raise VCPPError("the margin result is not on the hematoma's grid")
+    step = float(step) if step is not None else hematoma.voxel_size / 2
+    return Workspace(robot, frame, hematoma, margin.grid, hematoma if body == "hematoma" else margin.grid,
+                     list(obstacles or []), step)
+
+
+def compute_reachability(ws: Workspace) -> Reachability:
+    """IK, limits and the tube-inside check for every voxel of the margin-shrunk hematoma."""
+    idx = ws.tips.indices()
+    ras = ws.tips.ijk_to_ras_points(idx)
+    p_robot = transform_points(np.linalg.inv(ws.robot_to_ras), ras)
+    q, in_limits = ws.robot.ik(p_robot, alpha_ref=0.0)
+    reason = np.full(len(idx), "joint_limits", dtype=object)
+    reason[in_limits] = ws.reasons(q[in_limits])
+    reachable = reason == ""
+    return Reachability(idx, ras, q, reachable, reason, ws.hematoma.voxels)
