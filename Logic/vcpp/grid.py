@@ -163,25 +163,18 @@ class VoxelGrid:
         return [float(s * self.voxel_volume_mm3 / 1000.0) for s in sizes]
 
 
-#: Sub-samples per axis for the box filter; odd, so a fraction is never exactly one half.
-SUBSAMPLES = 3
+#: Fractions this close to one half are ties, decided by a checkerboard (unbiased, reproducible).
+TIE_TOLERANCE = 1e-6
 
 
-def _box_weights(centers_mm: np.ndarray, voxel_size: float, n_source: int, spacing: float) -> np.ndarray:
-    """``W[t, s]``: the share of target voxel ``t``'s sub-samples that fall in source voxel ``s``.
-
-    Target voxel ``t`` (centre in mm along the axis, source voxel 0 centred at
-    0) is sampled at ``SUBSAMPLES`` evenly spaced points; each point takes the
-    source voxel it lies in (nearest centre).
-    """
-    offsets = ((np.arange(SUBSAMPLES) + 0.5) / SUBSAMPLES - 0.5) * voxel_size
-    pts = centers_mm[:, None] + offsets[None, :]
-    src = np.rint(pts / spacing).astype(np.int64)
-    w = np.zeros((len(centers_mm), n_source))
-    ok = (src >= 0) & (src < n_source)
-    rows = np.broadcast_to(np.arange(len(centers_mm))[:, None], src.shape)
-    np.add.at(w, (rows[ok], src[ok]), 1.0 / SUBSAMPLES)
-    return w
+def _overlap_weights(centers_mm: np.ndarray, voxel_size: float, n_source: int, spacing: float) -> np.ndarray:
+    """``W[t, s]``: the fraction of target voxel ``t`` (centre in mm along the axis, source voxel 0
+    centred at 0) that source voxel ``s`` covers, by exact interval overlap."""
+    t_lo, t_hi = centers_mm - voxel_size / 2, centers_mm + voxel_size / 2
+    s_idx = np.arange(n_source)
+    s_lo, s_hi = (s_idx - 0.5) * spacing, (s_idx + 0.5) * spacing
+    overlap = np.minimum(t_hi[:, None], s_hi[None, :]) - np.maximum(t_lo[:, None], s_lo[None, :])
+    return np.clip(overlap, 0.0, None) / voxel_size
 
 
 def resample_isotropic(image: LabelImage, labels: np.ndarray | list[int] | int, voxel_size: float = 1.0) -> VoxelGrid:
@@ -190,9 +183,11 @@ def resample_isotropic(image: LabelImage, labels: np.ndarray | list[int] | int, 
     The new grid keeps the source image's axis directions (image space), has
     ``voxel_size`` mm spacing, and covers the label's bounding box plus one
     voxel of padding: a 512 x 512 x 40 CT labelmap is never resampled whole.
-    Because the axes are shared, each new voxel's occupied fraction is a
-    separable box filter of the source (``SUBSAMPLES`` points per axis, 27 in
-    all); voxels more than half full are inside, which preserves the volume.
+    Because the axes are shared, each new voxel's occupied fraction is the
+    exact volume-weighted average of the source voxels it overlaps (a separable
+    box filter). Voxels more than half full are inside; exactly half-full ones
+    (common where grids align) alternate in a checkerboard so they add no
+    bias. This preserves the volume.
     """
     if not (np.isfinite(voxel_size) and voxel_size > 0):
         raise VCPPError(f"voxel size must be a positive number of mm, got {voxel_size}")
@@ -211,9 +206,11 @@ def resample_isotropic(image: LabelImage, labels: np.ndarray | list[int] | int, 
     first_center_mm = (length_mm - spacing) / 2 - (n - 1) * voxel_size / 2
     frac = crop
     for a in range(3):
-        w = _box_weights(first_center_mm[a] + voxel_size * np.arange(n[a]), voxel_size, crop.shape[a], spacing[a])
+        w = _overlap_weights(first_center_mm[a] + voxel_size * np.arange(n[a]), voxel_size, crop.shape[a], spacing[a])
         frac = np.moveaxis(np.tensordot(w, np.moveaxis(frac, a, 0), axes=(1, 0)), 0, a)
-    mask = frac > 0.5
+    tie = np.abs(frac - 0.5) < TIE_TOLERANCE
+    parity = (np.indices(frac.shape).sum(axis=0) % 2) == 0
+    mask = (frac > 0.5 + TIE_TOLERANCE) | (tie & parity)
     m = np.eye(4)
     m[:3, :3] = directions * voxel_size
     m[:3, 3] = image.ijk_to_ras[:3, :3] @ (lo + first_center_mm / spacing) + image.ijk_to_ras[:3, 3]

@@ -292,9 +292,10 @@ def voxelize_mesh(vertices: np.ndarray, faces: np.ndarray, voxel_size: float = 1
     origin = (lo + hi) / 2 - (n - 1) * voxel_size / 2
     pts = vtkPoints()
     pts.SetData(numpy_to_vtk(np.ascontiguousarray(vertices, dtype=float), deep=True))
-    conn = np.hstack([np.full((len(faces), 1), 3), faces]).astype(np.int64).ravel()
+    offsets = np.arange(0, 3 * len(faces) + 1, 3, dtype=np.int64)
     cells = vtkCellArray()
-    cells.SetCells(len(faces), numpy_to_vtkIdTypeArray(conn, deep=True))
+    cells.SetData(numpy_to_vtkIdTypeArray(offsets, deep=True),
+                  numpy_to_vtkIdTypeArray(np.ascontiguousarray(faces, dtype=np.int64).ravel(), deep=True))
     poly = vtkPolyData()
     poly.SetPoints(pts)
     poly.SetPolys(cells)

@@ -1,0 +1,336 @@
+"""The ``vcpp`` command line.
+
+Every user error ends with one line ``vcpp: error: ...`` and exit code 2; no
+traceback, and no partial output file (all writers are atomic).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from . import __version__
+from .errors import VCPPError
+
+PHANTOM_DIR = Path(__file__).resolve().parents[2] / "Resources" / "Phantoms"
+
+
+def _triple(text: str) -> tuple[float, float, float]:
+    try:
+        vals = tuple(float(v) for v in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected R,A,S in mm (three numbers), got {text!r}") from None
+    if len(vals) != 3 or not all(np.isfinite(vals)):
+        raise argparse.ArgumentTypeError(f"expected R,A,S in mm (three finite numbers), got {text!r}")
+    return vals  # type: ignore[return-value]
+
+
+def _add_input(p: argparse.ArgumentParser) -> None:
+    p.add_argument("input", help="hematoma: .seg.nrrd, .nrrd/.nhdr labelmap, .nii/.nii.gz, or .stl/.ply/.obj/.vtk/.vtp")
+    p.add_argument("--segment", help="segment name or ID (Slicer .seg.nrrd)")
+    p.add_argument("--label", type=int, help="label value (labelmaps)")
+    p.add_argument("--component", default="largest", help="disconnected pieces: largest (default), all, or a piece number")
+    p.add_argument("--voxel-size", type=float, default=1.0, help="isotropic voxel size in mm (default 1, the paper's)")
+    p.add_argument("--margin", type=float, default=5.0, help="safety margin in mm (default 5, the paper's)")
+    p.add_argument("--margin-method", choices=["distance", "centroid"], default="distance",
+                   help="distance-transform erosion (default) or the paper's centroid shrink, Eq. (1)")
+
+
+def _add_robot(p: argparse.ArgumentParser, required: bool) -> None:
+    p.add_argument("--entry", type=_triple, required=required, help="entry point on the skull, R,A,S mm")
+    p.add_argument("--target", type=_triple, required=required, help="a target point along the trajectory, R,A,S mm")
+    p.add_argument("--trajectory", help="a Slicer markups line (.mrk.json): entry, target (instead of --entry/--target)")
+    p.add_argument("--radius", type=float, help="curved tube radius in mm (Lc = r*pi, Ls1 = Ls2 = 160)")
+    p.add_argument("--tube", help="a named tube: paper-physical, r17, r19, r21, r23 (default r17)")
+    p.add_argument("--standoff", type=float, default=0.0, help="front plate to entry point distance in mm")
+    p.add_argument("--body", choices=["hematoma", "shrunk"], default="hematoma",
+                   help="volume the tube body must stay in (default the hematoma; tips always in the shrunk one)")
+    p.add_argument("--avoid", action="append", default=[], help="segment of the same file to avoid (repeatable)")
+    p.add_argument("--avoid-file", action="append", default=[], help="a labelmap file of a structure to avoid (repeatable)")
+    p.add_argument("--clearance", type=float, default=1.0, help="clearance from avoided structures in mm (default 1)")
+
+
+def _robot(args):
+    from .robot import robot_by_name, robot_with_radius
+
+    if args.radius is not None and args.tube:
+        raise VCPPError("give either --radius or --tube, not both")
+    if args.radius is not None:
+        return robot_with_radius(args.radius)
+    return robot_by_name(args.tube or "r17")
+
+
+def _trajectory(args, required: bool = True):
+    from .markups import read_trajectory
+
+    if args.trajectory:
+        if args.entry or args.target:
+            raise VCPPError("give either --trajectory or --entry/--target, not both")
+        e, t = read_trajectory(args.trajectory)
+        return tuple(e), tuple(t)
+    if args.entry is None or args.target is None:
+        if required:
+            raise VCPPError("the trajectory is missing: give --entry R,A,S and --target R,A,S, or --trajectory FILE.mrk.json")
+        return None
+    return args.entry, args.target
+
+
+def _request(args, planner: str = "vcpp"):
+    from .pipeline import PlanRequest
+    from .planner import PlannerParams
+
+    entry, target = _trajectory(args)
+    params = PlannerParams(planner=planner, weights=tuple(args.weights), shells=args.shells, jump_mm=args.jump,
+                           seed=args.seed, start_ras=args.start, final_ras=args.final)
+    return PlanRequest(
+        input=args.input, entry_ras=entry, target_ras=target, robot=_robot(args), segment=args.segment,
+        label=args.label, component=args.component, voxel_size=args.voxel_size, margin_mm=args.margin,
+        margin_method=args.margin_method, body=args.body, standoff=args.standoff, avoid=args.avoid,
+        avoid_files=args.avoid_file, clearance_mm=args.clearance, aspiration_radius_mm=args.aspiration_radius,
+        params=params,
+    )
+
+
+# ---------------------------------------------------------------- info -----
+def cmd_info(args) -> int:
+    from .margin import apply_margin
+    from .volume_io import load_hematoma
+
+    lv = load_hematoma(args.input, args.segment, args.label, args.voxel_size, args.component)
+    mr = apply_margin(lv.grid, args.margin, args.margin_method)
+    g = lv.grid
+    info = {
+        "input": str(args.input),
+        "source": lv.source,
+        "source_volume_ml": lv.source_volume_ml,
+        "volume_ml": g.volume_ml,
+        "voxels": g.voxels,
+        "voxel_size_mm": g.voxel_size,
+        "spacing_mm": g.spacing.tolist(),
+        "shape": list(g.shape),
+        "ijk_to_ras": g.ijk_to_ras.tolist(),
+        "bounds_ras": g.bounds_ras().tolist(),
+        "centroid_ras": g.centroid_ras().tolist(),
+        "components": len(g.components()),
+        "margin_mm": args.margin,
+        "margin_method": args.margin_method,
+        "margin_voxels": mr.grid.voxels,
+        "margin_volume_ml": mr.volume_after_ml,
+        "components_after_margin": mr.components,
+        "component_volumes_after_margin_ml": mr.component_volumes_ml,
+        "warnings": lv.warnings + mr.warnings,
+    }
+    traj = _trajectory(args, required=False)
+    if traj is not None:
+        from .entry import EntryFrame
+        from .reachability import build_workspace, compute_reachability
+        from .pipeline import PlanRequest, load_obstacles
+
+        req = PlanRequest(args.input, traj[0], traj[1], segment=args.segment, voxel_size=args.voxel_size,
+                          avoid=args.avoid, avoid_files=args.avoid_file, clearance_mm=args.clearance)
+        ws = build_workspace(g, mr, _robot(args), EntryFrame.from_points(*traj, args.standoff), args.body,
+                             load_obstacles(req))
+        reach = compute_reachability(ws)
+        info.update(
+            reachable_fraction=reach.fraction,
+            reachable_voxels=reach.reachable_voxels,
+            unreachable=reach.counts(),
+            robot=ws.robot.to_dict(),
+            axis_enters_ras=None if ws.retraction_point_ras() is None else ws.retraction_point_ras().tolist(),
+            axis_leaves_ras=None if ws.exit_point_ras() is None else ws.exit_point_ras().tolist(),
+        )
+    if args.json:
+        print(json.dumps(info, indent=2))
+        return 0
+    for w in info["warnings"]:
+        print(f"warning: {w}")
+    print(f"input            {info['input']}")
+    print(f"volume           {g.volume_ml:.2f} ml on {g.voxels} voxels of {g.voxel_size:g} mm (source {lv.source_volume_ml:.2f} ml)")
+    print(f"after margin     {mr.volume_after_ml:.2f} ml on {mr.grid.voxels} voxels ({args.margin:g} mm, {args.margin_method})")
+    print(f"components       {info['components']} before, {mr.components} after the margin")
+    print(f"centroid RAS     {np.round(g.centroid_ras(), 2).tolist()}")
+    b = g.bounds_ras()
+    print(f"bounds RAS       {np.round(b[0], 1).tolist()} .. {np.round(b[1], 1).tolist()}")
+    print("IJK->RAS         " + "\n                 ".join(" ".join(f"{v:9.4f}" for v in row) for row in g.ijk_to_ras))
+    if traj is not None:
+        print(f"reachable        {info['reachable_voxels']} voxels = {100 * info['reachable_fraction']:.1f} % of the hematoma")
+        for k, v in info["unreachable"].items():
+            print(f"  unreachable    {k}: {v}")
+    return 0
+
+
+# -------------------------------------------------------------- phantom ----
+def cmd_phantom(args) -> int:
+    from .phantoms import make_phantom, write_phantom
+
+    ph = make_phantom(args.volume, args.seed)
+    seg, traj = write_phantom(ph, args.out, args.name)
+    print(f"wrote {seg} ({ph.volume_ml:.2f} ml, seed {args.seed}) and {traj}")
+    print(f"entry {np.round(ph.entry_ras, 2).tolist()}  target {np.round(ph.target_ras, 2).tolist()}")
+    return 0
+
+
+# ----------------------------------------------------------------- plan ----
+METRIC_ROWS = [
+    ("coverage", "coverage of the hematoma", lambda v: f"{100 * v:.1f} %"),
+    ("coverage_shrunk", "coverage of the shrunk hematoma", lambda v: f"{100 * v:.1f} %"),
+    ("reachable_fraction", "reachable fraction", lambda v: f"{100 * v:.1f} %"),
+    ("visits", "visits", str),
+    ("via_points", "intermediate configurations", str),
+    ("dist_q", "distQ (sum |dq|)", lambda v: f"{v:.1f}"),
+    ("cost_sum", "weighted cost sum", lambda v: f"{v:.1f}"),
+    ("dist_r3", "distR3 tip path (mm)", lambda v: f"{v:.1f}"),
+    ("est_time_s", "estimated execution (min)", lambda v: f"{v / 60:.1f}"),
+    ("swept_coverage", "swept coverage (aspiration radius)", lambda v: f"{100 * v:.1f} %"),
+    ("predicted_residual_ml", "predicted residual (ml)", lambda v: f"{v:.2f}"),
+    ("planning_time_s", "planning time (s)", lambda v: f"{v:.3f}"),
+]
+
+
+def print_metrics(results: list, names: list[str]) -> None:
+    width = 36
+    print(f"{'metric':<{width}}" + "".join(f"{n:>14}" for n in names))
+    for key, label, fmt in METRIC_ROWS:
+        print(f"{label:<{width}}" + "".join(f"{fmt(r.metrics[key]):>14}" for r in results))
+    for r in results:
+        if not r.metrics["residual_within_target"]:
+            print(f"{r.plan.params.planner}: predicted residual {r.metrics['predicted_residual_ml']:.1f} ml is above the "
+                  f"clinical target of {r.metrics['residual_target_ml']:g} ml")
+
+
+def cmd_plan(args) -> int:
+    from .pipeline import plan_prepared, prepare
+    from .plan_files import write_outputs
+    from .planner import PlannerParams
+    from .render import plot_plans
+
+    planners = ["vcpp", "layered"] if args.planner == "both" else [args.planner]
+    request = _request(args, planners[0])
+    prep = prepare(request)
+    results = []
+    for name in planners:
+        params = PlannerParams(**{**request.params.__dict__, "planner": name})
+        results.append(plan_prepared(request, prep, params))
+    for w in results[0].warnings:
+        print(f"warning: {w}", file=sys.stderr)
+    out = Path(args.out)
+    for r in results:
+        prefix = f"{r.plan.params.planner}_" if len(results) > 1 else ""
+        files = write_outputs(r, out, tube_at=args.tube_at, picture=len(results) == 1, prefix=prefix)
+        for note in r.plan.notes:
+            print(f"note ({r.plan.params.planner}): {note}")
+        print(f"wrote {', '.join(str(f) for f in files.values())}")
+    if len(results) > 1:
+        plot_plans(out / "comparison.png", results, titles=planners)
+        print(f"wrote {out / 'comparison.png'}")
+    print_metrics(results, planners)
+    if len(results) == 2:
+        ratio = results[0].metrics["dist_q"] / results[1].metrics["dist_q"] if results[1].metrics["dist_q"] else float("nan")
+        print(f"distQ ratio VCPP / layered: {ratio:.3f}")
+    return 0
+
+
+def cmd_compare_planners(args) -> int:
+    args.planner = "both"
+    return cmd_plan(args)
+
+
+# ----------------------------------------------------------------- demo ----
+def cmd_demo(args) -> int:
+    from .markups import read_trajectory
+    from .volume_io import load_hematoma
+    from .margin import apply_margin
+
+    case = PHANTOM_DIR / f"{args.case}.seg.nrrd"
+    if not case.exists():
+        raise VCPPError(f"demo case {case} is missing: reinstall VCPP from its source tree")
+    entry, target = read_trajectory(PHANTOM_DIR / f"{args.case}.trajectory.mrk.json")
+    out = Path(args.out)
+    print(f"VCPP demo on the shipped phantom {case.name}; results go to {out.resolve()}")
+    lv = load_hematoma(case)
+    mr = apply_margin(lv.grid, 5.0)
+    print(f"hematoma {lv.grid.volume_ml:.2f} ml ({lv.grid.voxels} voxels of 1 mm), source {lv.source_volume_ml:.2f} ml;"
+          f" after the 5 mm margin {mr.volume_after_ml:.2f} ml ({mr.grid.voxels} voxels, {mr.components} piece(s))")
+    ns = argparse.Namespace(
+        input=str(case), segment=None, label=None, component="largest", voxel_size=1.0, margin=5.0,
+        margin_method="distance", entry=tuple(entry), target=tuple(target), trajectory=None, radius=None,
+        tube=args.tube, standoff=0.0, body="hematoma", avoid=[], avoid_file=[], clearance=1.0, weights=[0.7, 0.15, 0.15],
+        shells=10, jump=15.0, seed=args.seed, start=None, final=None, aspiration_radius=2.0, planner="both",
+        out=str(out), tube_at=None,
+    )
+    return cmd_plan(ns)
+
+
+# ----------------------------------------------------------------- main ----
+def _add_planner(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--weights", type=float, nargs=3, default=[0.7, 0.15, 0.15], metavar=("W1", "W2", "W3"),
+                   help="cost weights of beta1, beta2, alpha (default 0.7 0.15 0.15)")
+    p.add_argument("--shells", type=int, default=10, help="number of spherical shells N (default 10)")
+    p.add_argument("--jump", type=float, default=15.0, help="tip jump (mm) above which vias are added (default 15)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the random tie-breaking (default 0)")
+    p.add_argument("--start", type=_triple, help="start tip point R,A,S (default: the centroid)")
+    p.add_argument("--final", type=_triple, help="final tip point R,A,S (optional)")
+    p.add_argument("--aspiration-radius", type=float, default=2.0, help="radius (mm) cleared around the tip path (default 2)")
+    p.add_argument("--tube-at", type=int, action="append", help="waypoint index to draw the tube at in path.vtp (repeatable)")
+    p.add_argument("--out", required=True, help="output folder")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog="vcpp", description="3-D volume coverage path planning for robotic ICH evacuation")
+    ap.add_argument("--version", action="version", version=f"vcpp {__version__}")
+    sub = ap.add_subparsers(dest="command", required=True)
+
+    p = sub.add_parser("info", help="volume, grid, margin and reachability of a hematoma")
+    _add_input(p)
+    _add_robot(p, required=False)
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.set_defaults(func=cmd_info)
+
+    p = sub.add_parser("phantom", help="write a seeded synthetic hematoma (.seg.nrrd) and its trajectory")
+    p.add_argument("--volume", type=float, default=30.0, help="volume in ml (default 30)")
+    p.add_argument("--seed", type=int, default=1, help="random seed (default 1)")
+    p.add_argument("--name", default="phantom", help="file name stem (default phantom)")
+    p.add_argument("--out", required=True, help="output folder")
+    p.set_defaults(func=cmd_phantom)
+
+    p = sub.add_parser("plan", help="plan coverage of a hematoma and write the plan files")
+    _add_input(p)
+    _add_robot(p, required=False)
+    p.add_argument("--planner", choices=["vcpp", "layered", "both"], default="vcpp")
+    _add_planner(p)
+    p.set_defaults(func=cmd_plan)
+
+    p = sub.add_parser("compare-planners", help="VCPP and the layer-by-layer baseline side by side")
+    _add_input(p)
+    _add_robot(p, required=False)
+    _add_planner(p)
+    p.set_defaults(func=cmd_compare_planners)
+
+    p = sub.add_parser("demo", help="plan a shipped phantom with both planners and write the results")
+    p.add_argument("--case", default="case3", help="shipped phantom case1 .. case7 (default case3)")
+    p.add_argument("--tube", default="r17", help="tube (default r17)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--out", default="vcpp-demo", help="output folder (default ./vcpp-demo)")
+    p.set_defaults(func=cmd_demo)
+    return ap
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return int(args.func(args) or 0)
+    except VCPPError as exc:
+        print(f"vcpp: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("vcpp: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

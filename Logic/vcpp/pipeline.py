@@ -1,0 +1,159 @@
+"""The whole planning run, from an input file to a plan with its metrics and timing.
+
+``read -> grid (resample + margin) -> reachability -> tour -> metrics``; each
+step is timed, imports and file writing excluded, so ``planning_time_s`` is
+what a user waits for between giving the input and having the plan.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .entry import EntryFrame
+from .errors import VCPPError
+from .grid import VoxelGrid
+from .margin import MarginResult, apply_margin
+from .metrics import compute_metrics
+from .planner import Plan, PlannerParams, plan
+from .reachability import Obstacle, Reachability, Workspace, build_workspace, compute_reachability
+from .robot import Robot, robot_by_name
+from .volume_io import LoadedVolume, load_hematoma
+
+
+@dataclass
+class PlanRequest:
+    """Everything a plan is made from (mm, RAS, rad)."""
+
+    input: str
+    entry_ras: tuple[float, float, float]
+    target_ras: tuple[float, float, float]
+    robot: Robot = field(default_factory=lambda: robot_by_name("r17"))
+    segment: str | None = None
+    label: int | None = None
+    component: str | int = "largest"
+    voxel_size: float = 1.0
+    margin_mm: float = 5.0
+    margin_method: str = "distance"
+    body: str = "hematoma"
+    standoff: float = 0.0
+    avoid: list[str] = field(default_factory=list)
+    avoid_files: list[str] = field(default_factory=list)
+    clearance_mm: float = 1.0
+    aspiration_radius_mm: float = 2.0
+    params: PlannerParams = field(default_factory=PlannerParams)
+
+    def to_dict(self) -> dict:
+        return {
+            "input": self.input,
+            "segment": self.segment,
+            "label": self.label,
+            "component": self.component,
+            "entry_ras": [float(v) for v in self.entry_ras],
+            "target_ras": [float(v) for v in self.target_ras],
+            "standoff_mm": self.standoff,
+            "voxel_size_mm": self.voxel_size,
+            "margin_mm": self.margin_mm,
+            "margin_method": self.margin_method,
+            "body": self.body,
+            "avoid": list(self.avoid),
+            "avoid_files": list(self.avoid_files),
+            "clearance_mm": self.clearance_mm,
+            "aspiration_radius_mm": self.aspiration_radius_mm,
+            "robot": self.robot.to_dict(),
+            "planner": self.params.to_dict(),
+        }
+
+
+@dataclass
+class Prepared:
+    """The inputs of a planner: grids, margin, workspace and reachability, with their timing."""
+
+    loaded: LoadedVolume
+    margin: MarginResult
+    workspace: Workspace
+    reach: Reachability
+    timing: dict
+
+
+@dataclass
+class PlanResult:
+    request: PlanRequest
+    prepared: Prepared
+    plan: Plan
+    metrics: dict
+    timing: dict
+    warnings: list[str]
+
+
+def load_obstacles(request: PlanRequest) -> list[Obstacle]:
+    """Structures to avoid: other segments of the input file, and other labelmap files."""
+    out = []
+    for name in request.avoid:
+        if name == request.segment:
+            raise VCPPError(f"'{name}' is the hematoma itself and cannot also be avoided")
+        lv = load_hematoma(request.input, segment=name, voxel_size=request.voxel_size, component="all")
+        out.append(Obstacle(name, lv.grid, request.clearance_mm))
+    for path in request.avoid_files:
+        lv = load_hematoma(path, voxel_size=request.voxel_size, component="all")
+        out.append(Obstacle(str(lv.source.get("segment") or path), lv.grid, request.clearance_mm))
+    return out
+
+
+def prepare(request: PlanRequest, hematoma: LoadedVolume | None = None) -> Prepared:
+    """Read (unless ``hematoma`` is given), resample, apply the margin, and compute reachability."""
+    t0 = time.perf_counter()
+    loaded = hematoma or load_hematoma(request.input, request.segment, request.label, request.voxel_size,
+                                       request.component)
+    obstacles = load_obstacles(request)
+    t1 = time.perf_counter()
+    margin = apply_margin(loaded.grid, request.margin_mm, request.margin_method)
+    t2 = time.perf_counter()
+    frame = EntryFrame.from_points(request.entry_ras, request.target_ras, request.standoff)
+    ws = build_workspace(loaded.grid, margin, request.robot, frame, request.body, obstacles)
+    reach = compute_reachability(ws)
+    t3 = time.perf_counter()
+    timing = {"read_s": t1 - t0, "grid_s": t2 - t1, "reachability_s": t3 - t2}
+    return Prepared(loaded, margin, ws, reach, timing)
+
+
+def plan_prepared(request: PlanRequest, prep: Prepared, params: PlannerParams | None = None) -> PlanResult:
+    """Run one planner on prepared inputs and measure it."""
+    params = params or request.params
+    t0 = time.perf_counter()
+    p = plan(prep.workspace, prep.reach, params)
+    t1 = time.perf_counter()
+    metrics = compute_metrics(prep.workspace, prep.reach, p, request.aspiration_radius_mm)
+    t2 = time.perf_counter()
+    timing = dict(prep.timing, tour_s=t1 - t0, metrics_s=t2 - t1)
+    metrics["planning_time_s"] = sum(timing.values())
+    warnings = list(prep.loaded.warnings) + list(prep.margin.warnings)
+    req = request if params is request.params else _with_params(request, params)
+    return PlanResult(req, prep, p, metrics, timing, warnings)
+
+
+def _with_params(request: PlanRequest, params: PlannerParams) -> PlanRequest:
+    from dataclasses import replace
+
+    return replace(request, params=params)
+
+
+def run_plan(request: PlanRequest) -> PlanResult:
+    """The whole run: read, grid, margin, reachability, plan, metrics."""
+    return plan_prepared(request, prepare(request))
+
+
+def hematoma_grid(result: PlanResult) -> VoxelGrid:
+    return result.prepared.workspace.hematoma
+
+
+def visited_mask(result: PlanResult) -> np.ndarray:
+    """Tip-volume voxels the plan visits, on the hematoma grid."""
+    ws = result.prepared.workspace
+    m = np.zeros(ws.hematoma.shape, dtype=bool)
+    v = result.plan.voxel[result.plan.visit_mask]
+    if len(v):
+        m[tuple(v.T)] = True
+    return m

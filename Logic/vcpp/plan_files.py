@@ -1,0 +1,204 @@
+"""Plan files: ``plan.json`` (versioned), the tip path as a Slicer markups curve, the planned
+coverage as segments, a waypoint CSV, VTK polydata of the path and tube, and a picture.
+
+Every file is written atomically: a reader never sees half a plan.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import os
+from pathlib import Path
+
+import numpy as np
+
+from . import __version__
+from .atomic import write_json, write_text, write_with
+from .entry import transform_points
+from .errors import VCPPError
+from .markups import write_markups
+from .metrics import swept_mask, tip_path
+from .pipeline import PlanResult, visited_mask
+from .robot import Robot
+from .volume_io import SegmentOut, write_segmentation
+
+PLAN_FORMAT = "vcpp-plan"
+PLAN_VERSION = 1
+KINDS = ("start", "visit", "via", "final")
+
+
+def plan_document(result: PlanResult) -> dict:
+    """The ``plan.json`` content of a result."""
+    p = result.plan
+    ws = result.prepared.workspace
+    waypoints = []
+    for i, k in enumerate(p.kind):
+        w = {"index": i, "kind": k, "q": [float(v) for v in p.q[i]], "tip_ras": [float(v) for v in p.tip_ras[i]]}
+        if k != "via":
+            w["voxel"] = [int(v) for v in p.voxel[i]]
+        waypoints.append(w)
+    return {
+        "format": PLAN_FORMAT,
+        "version": PLAN_VERSION,
+        "vcpp_version": __version__,
+        "units": {"q": ["mm", "mm", "rad"], "tip_ras": "mm (RAS)", "voxel": "index [i, j, k] of the planning grid"},
+        "inputs": result.request.to_dict(),
+        "robot": ws.robot.to_dict(),
+        "robot_to_ras": ws.robot_to_ras.tolist(),
+        "grid": {"ijk_to_ras": ws.hematoma.ijk_to_ras.tolist(), "shape": list(ws.hematoma.shape)},
+        "entry_axis": {
+            "enters_ras": _maybe_list(ws.retraction_point_ras()),
+            "leaves_ras": _maybe_list(ws.exit_point_ras()),
+            "z_in_mm": _finite(ws.z_in),
+            "z_out_mm": _finite(ws.z_out),
+        },
+        "shell_width_mm": p.shell_width_mm,
+        "metrics": result.metrics,
+        "timing": result.timing,
+        "notes": list(p.notes),
+        "warnings": list(result.warnings),
+        "waypoints": waypoints,
+    }
+
+
+def _maybe_list(v):
+    return None if v is None else [float(x) for x in v]
+
+
+def _finite(v: float):
+    return float(v) if np.isfinite(v) else None
+
+
+def waypoints_csv(result: PlanResult) -> str:
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(["index", "kind", "beta1_mm", "beta2_mm", "alpha_rad", "tip_r_mm", "tip_a_mm", "tip_s_mm", "voxel_i", "voxel_j", "voxel_k"])
+    p = result.plan
+    for i, k in enumerate(p.kind):
+        vox = ["", "", ""] if k == "via" else [int(v) for v in p.voxel[i]]
+        w.writerow([i, k, *(f"{v:.6f}" for v in p.q[i]), *(f"{v:.4f}" for v in p.tip_ras[i]), *vox])
+    return buf.getvalue()
+
+
+def coverage_segments(result: PlanResult) -> list[SegmentOut]:
+    """Hematoma, shrunk hematoma, planned (visited) and swept coverage, on the planning grid."""
+    ws = result.prepared.workspace
+    pts = transform_points(ws.robot_to_ras, tip_path(ws, result.plan.q, ws.hematoma.voxel_size / 2)) if len(result.plan) else np.zeros((0, 3))
+    swept = swept_mask(ws, pts, result.request.aspiration_radius_mm) if len(pts) else np.zeros(ws.hematoma.shape, bool)
+    return [
+        SegmentOut("Hematoma", ws.hematoma.mask, (0.85, 0.60, 0.45)),
+        SegmentOut("Safety margin volume", ws.tips.mask, (0.95, 0.80, 0.55)),
+        SegmentOut("Planned coverage", visited_mask(result), (0.20, 0.60, 0.95)),
+        SegmentOut("Swept coverage", swept, (0.30, 0.85, 0.40)),
+    ]
+
+
+def tube_polydata_points(robot: Robot, robot_to_ras: np.ndarray, q: np.ndarray, step: float = 0.5) -> np.ndarray:
+    """RAS points along the robot's backbone at configuration ``q``, from the front plate to the tip."""
+    return transform_points(robot_to_ras, robot.backbone(q, step=step))
+
+
+def write_vtp(path: str | os.PathLike, lines: list[np.ndarray], names: list[str]) -> None:
+    """Polylines (RAS mm) as VTK XML polydata with a ``part`` cell array naming each (LPS-free: VTK is RAS here)."""
+    from vtkmodules.util.numpy_support import numpy_to_vtk
+    from vtkmodules.vtkCommonCore import vtkIntArray, vtkPoints
+    from vtkmodules.vtkCommonDataModel import vtkCellArray, vtkPolyData, vtkPolyLine
+    from vtkmodules.vtkIOXML import vtkXMLPolyDataWriter
+
+    pts = vtkPoints()
+    allp = np.vstack(lines) if lines else np.zeros((0, 3))
+    pts.SetData(numpy_to_vtk(np.ascontiguousarray(allp, float), deep=True))
+    cells = vtkCellArray()
+    part = vtkIntArray()
+    part.SetName("part")
+    off = 0
+    for n, line in enumerate(lines):
+        pl = vtkPolyLine()
+        pl.GetPointIds().SetNumberOfIds(len(line))
+        for j in range(len(line)):
+            pl.GetPointIds().SetId(j, off + j)
+        cells.InsertNextCell(pl)
+        part.InsertNextValue(n)
+        off += len(line)
+    poly = vtkPolyData()
+    poly.SetPoints(pts)
+    poly.SetLines(cells)
+    poly.GetCellData().AddArray(part)
+
+    def _write(tmp: Path) -> None:
+        w = vtkXMLPolyDataWriter()
+        w.SetFileName(str(tmp))
+        w.SetInputData(poly)
+        if not w.Write():
+            raise VCPPError(f"VTK could not write {path}")
+
+    write_with(path, _write, suffix=".vtp")
+
+
+def write_outputs(result: PlanResult, out_dir: str | os.PathLike, tube_at: list[int] | None = None,
+                  picture: bool = True, prefix: str = "") -> dict[str, Path]:
+    """Write every plan file into ``out_dir`` (created if needed); returns their paths by role."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    ws = result.prepared.workspace
+    p = result.plan
+    files = {
+        "plan": out / f"{prefix}plan.json",
+        "curve": out / f"{prefix}path.mrk.json",
+        "segments": out / f"{prefix}coverage.seg.nrrd",
+        "csv": out / f"{prefix}waypoints.csv",
+        "vtp": out / f"{prefix}path.vtp",
+    }
+    write_json(files["plan"], plan_document(result))
+    labels = [f"{k}-{i}" for i, k in enumerate(p.kind)]
+    write_markups(files["curve"], "Curve", p.tip_ras if len(p) else np.zeros((0, 3)), labels, "VCPP path")
+    write_segmentation(files["segments"], ws.hematoma.ijk_to_ras, coverage_segments(result))
+    write_text(files["csv"], waypoints_csv(result))
+    lines, names = [], []
+    if len(p):
+        lines.append(transform_points(ws.robot_to_ras, tip_path(ws, p.q, 0.5)))
+        names.append("tip path")
+        for i in (tube_at if tube_at is not None else [0, len(p) - 1]):
+            if not -len(p) <= i < len(p):
+                raise VCPPError(f"--tube-at {i}: the plan has waypoints 0..{len(p) - 1}")
+            lines.append(tube_polydata_points(ws.robot, ws.robot_to_ras, p.q[i]))
+            names.append(f"tube at waypoint {i % len(p)}")
+    write_vtp(files["vtp"], lines, names)
+    if picture:
+        from .render import plot_plans
+
+        files["picture"] = out / f"{prefix}path.png"
+        plot_plans(files["picture"], [result])
+    return files
+
+
+def load_plan(path: str | os.PathLike) -> dict:
+    """Read and validate a ``plan.json``: format, version, waypoint kinds and finite numbers."""
+    p = Path(path)
+    try:
+        doc = json.loads(p.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise VCPPError(f"plan file {p} does not exist") from None
+    except (OSError, ValueError) as exc:
+        raise VCPPError(f"{p} is not a readable plan file ({exc})") from None
+    if not isinstance(doc, dict) or doc.get("format") != PLAN_FORMAT:
+        raise VCPPError(f"{p} is not a VCPP plan (format must be '{PLAN_FORMAT}')")
+    if doc.get("version") != PLAN_VERSION:
+        raise VCPPError(f"{p} has plan version {doc.get('version')}; this VCPP reads version {PLAN_VERSION}")
+    wps = doc.get("waypoints")
+    if not isinstance(wps, list):
+        raise VCPPError(f"{p}: 'waypoints' must be a list")
+    for i, w in enumerate(wps):
+        try:
+            q = np.asarray(w["q"], float)
+            tip = np.asarray(w["tip_ras"], float)
+            kind = w["kind"]
+        except (KeyError, TypeError, ValueError):
+            raise VCPPError(f"{p}: waypoint {i} lacks a numeric 'q', 'tip_ras' or a 'kind'") from None
+        if q.shape != (3,) or tip.shape != (3,) or not (np.all(np.isfinite(q)) and np.all(np.isfinite(tip))):
+            raise VCPPError(f"{p}: waypoint {i} must have 3 finite q values and 3 finite tip_ras values")
+        if kind not in KINDS:
+            raise VCPPError(f"{p}: waypoint {i} has kind '{kind}', expected one of {KINDS}")
+    return doc
