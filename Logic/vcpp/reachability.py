@@ -317,6 +317,9 @@ def compute_reachability(ws: Workspace) -> Reachability:
     p_robot = transform_points(np.linalg.inv(ws.robot_to_ras), ras)
     q, in_limits = ws.robot.ik(p_robot, alpha_ref=0.0)
     reason = np.full(len(idx), "joint_limits", dtype=object)
-    reason[in_limits] = ws.reasons(q[in_limits])
+    if not ws.axis_enters:  # the root cause, whatever the joint limits say
+        reason[:] = "axis_misses_volume"
+    else:
+        reason[in_limits] = ws.reasons(q[in_limits])
     reachable = reason == ""
     return Reachability(idx, ras, q, reachable, reason, ws.hematoma.voxels)
