@@ -60,16 +60,48 @@ def _cost(q, alpha, radial, on_axis, cur, j, w1, w2, w3, free_rotation):
     return w1 * abs(q[j, 0] - q[cur, 0]) + w2 * abs(q[j, 1] - q[cur, 1]) + w3 * rot
 
 
+#: Width (mm of beta1) of the bins of the pruned search.
+BIN_MM = 0.5
+
+
+@njit(cache=True)
+def _scan_bin(q, alpha, radial, on_axis, priority, members, key2, right, left, lo, hi, gap_cost, cur,
+              w1, w2, w3, free_rotation, best, best_c, best_p, best_pos):
+    """Walk one beta1 bin (positions lo..hi-1, sorted by beta2) outward from the current beta2,
+    while ``gap_cost + w2 |dbeta2|`` can still reach the best cost; update and return the best."""
+    b2 = q[cur, 1]
+    pos = lo + np.searchsorted(key2[lo:hi], b2)
+    r = _find(right, pos)
+    while r < hi and gap_cost + w2 * (key2[r] - b2) <= best_c + TIE_EPS:
+        j = members[r]
+        c = _cost(q, alpha, radial, on_axis, cur, j, w1, w2, w3, free_rotation)
+        if c < best_c - TIE_EPS or (c <= best_c + TIE_EPS and priority[j] < best_p):
+            best_c = c if c < best_c - TIE_EPS else min(c, best_c)
+            best, best_p, best_pos = j, priority[j], r
+        r = _find(right, r + 1)
+    l = _find(left, pos)
+    while l > lo and gap_cost + w2 * (b2 - key2[l - 1]) <= best_c + TIE_EPS:
+        j = members[l - 1]
+        c = _cost(q, alpha, radial, on_axis, cur, j, w1, w2, w3, free_rotation)
+        if c < best_c - TIE_EPS or (c <= best_c + TIE_EPS and priority[j] < best_p):
+            best_c = c if c < best_c - TIE_EPS else min(c, best_c)
+            best, best_p, best_pos = j, priority[j], l - 1
+        l = _find(left, l - 1)
+    return best, best_c, best_p, best_pos
+
+
 @njit(cache=True)
 def _greedy(q, radial, on_axis, shell_order, shell_starts, priority, start, weights, free_rotation):
     """Order of visits (indices into ``q``) and the alpha used at each visited voxel.
 
-    Exact greedy with pruning: within a shell the members are sorted by beta1,
-    and since ``cost >= w1 |dbeta1|`` the search walks outward from the current
-    beta1 and stops once that bound exceeds the best cost found. Two
-    union-find arrays skip visited members in either direction. The choice is
-    the same as a full scan: least cost, ties (within ``TIE_EPS``) to the
-    smallest priority (:func:`greedy_order_reference` is that full scan).
+    Exact greedy with pruning: since ``cost >= w1 |dbeta1| + w2 |dbeta2|``, the
+    members of a shell are binned by beta1 (``BIN_MM``) and sorted by beta2
+    within a bin; the search visits bins outward from the current beta1 and
+    walks each outward from the current beta2, stopping wherever that bound
+    exceeds the best cost found. Two union-find arrays skip visited members.
+    The choice is the same as a full scan: least cost, ties (within
+    ``TIE_EPS``) to the smallest priority (:func:`greedy_order_reference` is
+    that full scan).
     """
     m = q.shape[0]
     visited = np.zeros(m, dtype=np.bool_)
@@ -81,16 +113,23 @@ def _greedy(q, radial, on_axis, shell_order, shell_starts, priority, start, weig
     cur = start
     w1, w2, w3 = weights[0], weights[1], weights[2]
     for sh in range(len(shell_starts) - 1):
-        lo, hi = shell_starts[sh], shell_starts[sh + 1]
-        n = hi - lo
+        lo_s, hi_s = shell_starts[sh], shell_starts[sh + 1]
+        n = hi_s - lo_s
         if n == 0:
             continue
-        members = shell_order[lo:hi]
-        key = q[members, 0]
-        srt = np.argsort(key, kind="mergesort")
+        members = shell_order[lo_s:hi_s].copy()
+        b1min = q[members, 0].min()
+        nbins = int((q[members, 0].max() - b1min) / BIN_MM) + 1
+        binid = ((q[members, 0] - b1min) / BIN_MM).astype(np.int64)
+        # sort by (bin, beta2)
+        srt = np.argsort(q[members, 1], kind="mergesort")
         members = members[srt]
-        key = key[srt]
-        # right[p]: first unvisited position >= p (n = none); left[p + 1]: last unvisited <= p (0 = none)
+        binid = binid[srt]
+        srt = np.argsort(binid, kind="mergesort")
+        members = members[srt]
+        binid = binid[srt]
+        key2 = q[members, 1].copy()
+        bin_start = np.searchsorted(binid, np.arange(nbins + 1))
         right = np.arange(n + 1)
         left = np.arange(n + 1)
         remaining = 0
@@ -102,29 +141,33 @@ def _greedy(q, radial, on_axis, shell_order, shell_starts, priority, start, weig
                 remaining += 1
         while remaining > 0:
             b1 = q[cur, 0]
-            pos = np.searchsorted(key, b1)
-            # walk outward while the beta1 bound can still reach the best cost; a new least
-            # cost (beyond TIE_EPS) restarts the tie set, a tie keeps the smaller priority
+            b0 = int(np.floor((b1 - b1min) / BIN_MM))
             best = -1
             best_c = np.inf
             best_p = 0
             best_pos = -1
-            r = _find(right, pos)
-            while r < n and w1 * (key[r] - b1) <= best_c + TIE_EPS:
-                j = members[r]
-                c = _cost(q, alpha, radial, on_axis, cur, j, w1, w2, w3, free_rotation)
-                if c < best_c - TIE_EPS or (c <= best_c + TIE_EPS and priority[j] < best_p):
-                    best, best_p, best_pos = j, priority[j], r
-                    best_c = min(c, best_c) if c >= best_c - TIE_EPS else c
-                r = _find(right, r + 1)
-            l = _find(left, pos) if pos > 0 else 0
-            while l > 0 and w1 * (b1 - key[l - 1]) <= best_c + TIE_EPS:
-                j = members[l - 1]
-                c = _cost(q, alpha, radial, on_axis, cur, j, w1, w2, w3, free_rotation)
-                if c < best_c - TIE_EPS or (c <= best_c + TIE_EPS and priority[j] < best_p):
-                    best, best_p, best_pos = j, priority[j], l - 1
-                    best_c = min(c, best_c) if c >= best_c - TIE_EPS else c
-                l = _find(left, l - 1)
+            # bins outward from the current beta1: b0, b0 + 1, b0 - 1, b0 + 2, ...
+            k = 0
+            while True:
+                any_in_range = False
+                for side in range(2):
+                    b = b0 + k if side == 0 else b0 - k
+                    if side == 1 and k == 0:
+                        continue
+                    lo_edge = b1min + b * BIN_MM
+                    gap = max(0.0, lo_edge - b1, b1 - (lo_edge + BIN_MM))
+                    if w1 * gap > best_c + TIE_EPS:
+                        continue
+                    any_in_range = True
+                    if b < 0 or b >= nbins:
+                        continue
+                    best, best_c, best_p, best_pos = _scan_bin(
+                        q, alpha, radial, on_axis, priority, members, key2, right, left,
+                        bin_start[b], bin_start[b + 1], w1 * gap, cur, w1, w2, w3, free_rotation,
+                        best, best_c, best_p, best_pos)
+                if not any_in_range or (b0 + k >= nbins and b0 - k < 0):
+                    break
+                k += 1
             visited[best] = True
             right[best_pos] = best_pos + 1
             left[best_pos + 1] = best_pos
