@@ -265,6 +265,43 @@ def cmd_demo(args) -> int:
     return cmd_plan(ns)
 
 
+# -------------------------------------------------------------- execute ----
+def cmd_execute(args) -> int:
+    from .robot_link import PlanExecution, format_progress
+
+    def show(ev):
+        if ev.kind == "reached":
+            if not args.quiet:
+                print("\r" + format_progress(ev), end="", file=sys.stderr, flush=True)
+        elif ev.kind in ("reconnecting", "phase") and not args.quiet:
+            print(f"\r{ev.kind}: {ev.message}" + " " * 20, file=sys.stderr, flush=True)
+
+    ex = PlanExecution(args.plan, args.host, args.port, journal=args.journal, resume=args.resume, window=args.window,
+                       connect_timeout=args.timeout, callback=show)
+    ex.start()
+    try:
+        while ex.wait(0.2) is None:
+            pass
+    except KeyboardInterrupt:
+        ex.stop(emergency=args.emergency)
+        ex.wait()
+    r = ex.report
+    print(file=sys.stderr)
+    print(f"{r.outcome}: {r.reached} of {r.total} waypoints executed (last index {r.last_index}), "
+          f"{r.reconnects} reconnection(s){': ' + r.message if r.message else ''}")
+    return 0 if r.outcome == "done" else (130 if r.outcome == "stopped" else 3)
+
+
+def cmd_controller(args) -> int:
+    from .controller import Faults, run_controller
+    from .robot import robot_by_name, robot_with_radius
+
+    robot = robot_with_radius(args.radius) if args.radius else robot_by_name(args.tube)
+    faults = Faults(args.drop_every, args.stall_after, args.stall_seconds, args.corrupt_sent, args.refuse)
+    run_controller(args.host, args.port, robot, args.time_scale, args.log, faults)
+    return 0
+
+
 # ----------------------------------------------------------------- main ----
 def _add_planner(p: argparse.ArgumentParser) -> None:
     p.add_argument("--weights", type=float, nargs=3, default=[0.7, 0.15, 0.15], metavar=("W1", "W2", "W3"),
@@ -309,6 +346,32 @@ def build_parser() -> argparse.ArgumentParser:
     _add_robot(p, required=False)
     _add_planner(p)
     p.set_defaults(func=cmd_compare_planners)
+
+    p = sub.add_parser("execute", help="send a plan to the robot controller over OpenIGTLink and monitor it")
+    p.add_argument("plan", help="plan.json")
+    p.add_argument("--host", default="127.0.0.1")
+    p.add_argument("--port", type=int, default=18944)
+    p.add_argument("--timeout", type=float, default=5.0, help="connect timeout in s (default 5)")
+    p.add_argument("--window", type=int, default=8, help="waypoints in flight at most (default 8)")
+    p.add_argument("--journal", help="journal file (JSON lines) recording every reached waypoint")
+    p.add_argument("--resume", action="store_true", help="continue the execution recorded in --journal")
+    p.add_argument("--emergency", action="store_true", help="Ctrl-C sends EMERGENCY (latched) instead of STOP")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=cmd_execute)
+
+    p = sub.add_parser("controller", help="run the simulated actuator controller (an OpenIGTLink server)")
+    p.add_argument("--host", default="127.0.0.1", help="address to bind (default loopback)")
+    p.add_argument("--port", type=int, default=18944)
+    p.add_argument("--tube", default="r17")
+    p.add_argument("--radius", type=float)
+    p.add_argument("--time-scale", type=float, default=1.0, help="x real motion time; 0 = arrive at once")
+    p.add_argument("--log", help="JSON-lines log of every message received and waypoint reached")
+    p.add_argument("--drop-every", type=int, default=0, help="fault: close the connection after every N messages")
+    p.add_argument("--stall-after", type=int, default=0, help="fault: stop answering after N messages ...")
+    p.add_argument("--stall-seconds", type=float, default=3.0, help="... for this many seconds")
+    p.add_argument("--corrupt-sent", type=int, default=0, help="fault: corrupt the Nth message sent")
+    p.add_argument("--refuse", type=int, default=-1, help="fault: refuse the target with this waypoint index")
+    p.set_defaults(func=cmd_controller)
 
     p = sub.add_parser("demo", help="plan a shipped phantom with both planners and write the results")
     p.add_argument("--case", default="case3", help="shipped phantom case1 .. case7 (default case3)")

@@ -1,0 +1,293 @@
+"""A simulated actuator controller: an OpenIGTLink server standing in for the robot.
+
+It speaks the protocol of :mod:`vcpp.robot_protocol`: phases with ACK and
+STATUS, registration, joint-space targets checked against the joint limits,
+actuators moving at limited velocity (``time_scale`` x the real durations; 0 =
+arrive at once), ``CURRENT_POSITION`` / ``CURRENT_JOINTS`` streamed, progress
+kept per plan id across connections. One client at a time; a newer connection
+replaces the older one (the robot follows the newest navigation link); garbage
+closes that connection and the server keeps serving. Losing the client stops
+the motion (a robot must not keep moving without its operator).
+
+Fault injection for tests: drop the connection after every N received
+messages, stall for S seconds after N messages, corrupt a byte of the Nth sent
+message, refuse the target with a given waypoint index.
+"""
+
+from __future__ import annotations
+
+import json
+import select
+import socket
+import threading
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from .igtl import NDArrayMessage, QueryMessage, StringMessage, TransformMessage, encode
+from .robot import Robot, robot_by_name
+from .robot_protocol import (PHASES, STATUS_CONFIG_ERROR, STATUS_NOT_READY, STATUS_OK, Connection, ConnectionLost,
+                             ack, index_of, joints_message, status)
+
+STREAM_PERIOD = 0.05  # s between CURRENT_POSITION / CURRENT_JOINTS while moving
+
+
+@dataclass
+class Faults:
+    drop_every: int = 0  # close the connection after every N messages received on it
+    stall_after: int = 0  # stop reading and answering after N messages (once) ...
+    stall_seconds: float = 0.0  # ... for this long
+    corrupt_sent: int = 0  # flip a byte in the body of the Nth message sent (1-based, once)
+    refuse_index: int = -1  # refuse the target with this waypoint index
+
+
+class SimulatedController:
+    """The robot's controller process (see the module docstring)."""
+
+    def __init__(self, host: str = "127.0.0.1", port: int = 18944, robot: Robot | None = None,
+                 time_scale: float = 1.0, log_path: str | None = None, faults: Faults | None = None):
+        self.robot = robot or robot_by_name("r17")
+        self.time_scale = float(time_scale)
+        self.faults = faults or Faults()
+        self.log_file = open(log_path, "a", encoding="utf-8") if log_path else None
+        self.server = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+        self.server.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        self.server.bind((host, port))
+        self.server.listen(4)
+        self.port = self.server.getsockname()[1]
+        self._stop = threading.Event()
+        # robot state
+        self.q = self.robot.config(0.0, 0.0, 0.0)  # home: both tubes retracted to the front plate
+        self.phase = "START_UP"
+        self.emergency = False
+        self.registration = np.eye(4)
+        self.plan_id = ""
+        self.progress: dict[str, int] = {}
+        self.queue: list[tuple[int, np.ndarray]] = []
+        self.motion: tuple[int, np.ndarray, np.ndarray, float, float] | None = None
+        self.sent = 0
+        self._corrupted = False
+        self._stalled = False
+        self.sequence_broken = False
+
+    # ------------------------------------------------------------ logging --
+    def log(self, **event) -> None:
+        if self.log_file:
+            self.log_file.write(json.dumps(event) + "\n")
+            self.log_file.flush()
+
+    # ------------------------------------------------------------- server --
+    def serve_forever(self) -> None:
+        """Serve clients one after another until :meth:`shutdown`."""
+        conn: Connection | None = None
+        received = 0
+        stalled_until = 0.0
+        last_stream = 0.0
+        try:
+            while not self._stop.is_set():
+                socks = [self.server] + ([conn.sock] if conn and time.monotonic() >= stalled_until else [])
+                timeout = min(STREAM_PERIOD, self._motion_left()) if self.motion else 0.2
+                ready, _, _ = select.select(socks, [], [], timeout)
+                if self.server in ready:
+                    sock, _ = self.server.accept()
+                    if conn is not None:
+                        self._drop(conn, "replaced by a new connection")
+                    conn = Connection(sock)
+                    received = 0
+                    stalled_until = 0.0
+                    self.log(event="connected")
+                    continue
+                if conn is not None and conn.sock in ready:
+                    try:
+                        msg = conn.recv(0.0)
+                        while msg is not None:
+                            received += 1
+                            self.handle(conn, msg)
+                            f = self.faults
+                            if f.drop_every and received % f.drop_every == 0:
+                                raise ConnectionLost(f"fault injection: drop after {received} messages")
+                            if f.stall_after and received == f.stall_after and not self._stalled:
+                                self._stalled = True  # once: the next connection is served normally
+                                stalled_until = time.monotonic() + f.stall_seconds
+                                self.log(event="stall", seconds=f.stall_seconds)
+                                break
+                            msg = conn.recv(0.0)
+                    except ConnectionLost as exc:
+                        self._drop(conn, str(exc))
+                        conn = None
+                        continue
+                if conn is not None and time.monotonic() >= stalled_until:
+                    try:
+                        self.advance(conn)
+                        now = time.monotonic()
+                        if self.motion and now - last_stream >= STREAM_PERIOD:
+                            self.stream(conn)
+                            last_stream = now
+                    except ConnectionLost as exc:
+                        self._drop(conn, str(exc))
+                        conn = None
+        finally:
+            if conn is not None:
+                conn.close()
+            self.server.close()
+            if self.log_file:
+                self.log_file.close()
+
+    def shutdown(self) -> None:
+        self._stop.set()
+
+    def _drop(self, conn: Connection, why: str) -> None:
+        # losing the operator stops the robot where it is
+        self.halt()
+        conn.close()
+        self.log(event="disconnected", reason=why)
+
+    # ------------------------------------------------------------ sending --
+    def send(self, conn: Connection, msg) -> None:
+        self.sent += 1
+        data = encode(msg)
+        if self.faults.corrupt_sent and self.sent == self.faults.corrupt_sent and not self._corrupted:
+            data = bytearray(data)
+            data[-1] ^= 0xFF  # the body changes, the CRC does not match
+            data = bytes(data)
+            self._corrupted = True
+        conn.send_raw(data)
+
+    def stream(self, conn: Connection) -> None:
+        pose = self.registration.copy()
+        pose[:3, 3] = self.registration[:3, :3] @ self.robot.fk(self.q) + self.registration[:3, 3]
+        self.send(conn, TransformMessage(device_name="CURRENT_POSITION", matrix=pose))
+        self.send(conn, joints_message(self.q))
+
+    # ------------------------------------------------------------ handling --
+    def handle(self, conn: Connection, msg) -> None:
+        self.log(event="received", type=msg.type_name, device=msg.device_name)
+        if isinstance(msg, StringMessage):
+            n = index_of(msg.device_name, "CMD")
+            if n is not None:
+                self.command(conn, n, msg.string.strip())
+            elif msg.device_name == "PLAN_ID":
+                self.plan_id = msg.string
+                self.progress.setdefault(self.plan_id, -1)
+            return
+        if isinstance(msg, TransformMessage):
+            n = index_of(msg.device_name, "CLB")
+            if n is not None:
+                self.registration = msg.matrix.copy()
+                self.send(conn, TransformMessage(device_name=f"ACK_{n}", matrix=msg.matrix))
+                self.send(conn, status("CALIBRATION", STATUS_OK))
+                return
+            i = index_of(msg.device_name, "TGT")
+            if i is not None:
+                self.send(conn, TransformMessage(device_name=f"ACK_{i}", matrix=msg.matrix))
+            return
+        if isinstance(msg, NDArrayMessage):
+            i = index_of(msg.device_name, "JNT")
+            if i is not None:
+                self.target(conn, i, np.asarray(msg.array, float).ravel())
+            return
+        if isinstance(msg, QueryMessage) and msg.prefix == "GET":
+            if msg.data_type == "STATUS":
+                last = self.progress.get(self.plan_id, -1)
+                self.send(conn, status("KEEPALIVE", STATUS_OK, last, self.phase, "alive"))
+            elif msg.data_type == "SENSOR":
+                self.send(conn, joints_message(self.q))
+            return
+        # anything else (other types, unknown messages) is ignored, as OpenIGTLink wants
+
+    def command(self, conn: Connection, n: int, phase: str) -> None:
+        self.send(conn, ack(n, phase))
+        if phase not in PHASES:
+            self.send(conn, status(phase[:20] or "UNKNOWN", STATUS_CONFIG_ERROR, 0, "UNKNOWN_PHASE", f"no phase {phase!r}"))
+            return
+        if phase in ("STOP", "EMERGENCY"):
+            self.halt()
+            self.emergency = self.emergency or phase == "EMERGENCY"
+            self.phase = phase
+            self.log(event="halt", phase=phase, q=self.q.tolist())
+            self.send(conn, status(phase, STATUS_OK, 0, "", "robot halted"))
+            return
+        if self.emergency and phase != "START_UP":
+            self.send(conn, status(phase, STATUS_NOT_READY, 0, "EMERGENCY", "emergency stop latched: START_UP first"))
+            return
+        if phase == "START_UP":
+            self.emergency = False
+        self.sequence_broken = False
+        self.phase = phase
+        self.send(conn, status(phase, STATUS_OK))
+
+    def target(self, conn: Connection, i: int, q: np.ndarray) -> None:
+        if self.sequence_broken:
+            self.send(conn, status("TARGET", STATUS_NOT_READY, i, "SEQUENCE_BROKEN",
+                                   "an earlier target was refused: send MOVE_TO_TARGET again"))
+            return
+        if self.emergency or self.phase != "MOVE_TO_TARGET":
+            self.send(conn, status("TARGET", STATUS_NOT_READY, i, "NOT_READY", f"phase is {self.phase}"))
+            return
+        if q.shape != (3,) or not np.all(np.isfinite(q)):
+            self.send(conn, status("TARGET", STATUS_CONFIG_ERROR, i, "BAD_TARGET", "need 3 finite joint values"))
+            return
+        reason = None
+        if not self.robot.within_limits(q):
+            reason = ("JOINT_LIMITS", "target outside the joint limits")
+        elif i == self.faults.refuse_index:
+            reason = ("REFUSED", "target refused")
+        if reason is not None:
+            # later targets were planned from this one: drop them too, and finish only the current move
+            self.queue.clear()
+            self.sequence_broken = True
+            self.log(event="refused", index=i, reason=reason[1])
+            self.send(conn, status("TARGET", STATUS_CONFIG_ERROR, i, *reason))
+            return
+        self.queue.append((i, q))
+        self.send(conn, status("TARGET", STATUS_OK, i, "ACCEPTED"))
+        self.advance(conn)
+
+    # -------------------------------------------------------------- motion --
+    def halt(self) -> None:
+        if self.motion is not None:
+            self.q = self._position_now()
+        self.motion = None
+        self.queue.clear()
+
+    def _motion_left(self) -> float:
+        _, _, _, t0, dur = self.motion  # type: ignore[misc]
+        return max(0.0, t0 + dur - time.monotonic())
+
+    def _position_now(self) -> np.ndarray:
+        i, qa, qb, t0, dur = self.motion  # type: ignore[misc]
+        f = 1.0 if dur <= 0 else min(1.0, (time.monotonic() - t0) / dur)
+        return self.robot.interpolate(qa, qb, np.array([f]))[0]
+
+    def advance(self, conn: Connection) -> None:
+        """Move on: finish the current motion if its time is up and start the next queued one."""
+        while True:
+            if self.motion is not None:
+                i, qa, qb, t0, dur = self.motion
+                if time.monotonic() - t0 < dur:
+                    self.q = self._position_now()
+                    return
+                self.q = qb.copy()
+                self.motion = None
+                self.progress[self.plan_id] = i
+                self.log(event="reached", index=i, q=self.q.tolist())
+                self.send(conn, status("MOVE_TO_TARGET", STATUS_OK, i, "REACHED"))
+            if not self.queue:
+                return
+            i, q = self.queue.pop(0)
+            dur = self.time_scale * float(self.robot.move_time(self.q, q))
+            self.motion = (i, self.q.copy(), q, time.monotonic(), dur)
+
+
+def run_controller(host: str, port: int, robot: Robot, time_scale: float, log: str | None, faults: Faults) -> None:
+    ctl = SimulatedController(host, port, robot, time_scale, log, faults)
+    print(f"vcpp controller listening on {host}:{ctl.port} (tube {robot.name or robot.r}, time scale {time_scale:g})",
+          flush=True)
+    try:
+        ctl.serve_forever()
+    except KeyboardInterrupt:
+        pass
+
+
+__all__ = ["SimulatedController", "Faults", "run_controller"]

@@ -1,0 +1,361 @@
+"""Executing a plan on the robot: exactly once, in order, stoppable, surviving dropped connections.
+
+:class:`PlanExecution` validates the plan before the first byte goes out, goes
+through the phases, sends the registration, streams waypoints with at most
+``window`` in flight, and counts a waypoint done only when the controller
+reports it reached. A keep-alive notices a silent (half-open) connection within
+``silence_s``; then it reconnects with back-off, asks the controller for the
+last waypoint it reached of this plan, and resumes from the next one: none
+skipped, none sent twice after being reached. A journal (JSON lines, fsync'd)
+makes that hold across a crash of our own process (``resume=True``).
+
+It runs in a thread: the Slicer module and the CLI start it and read
+:class:`Progress` events from ``events`` (a queue) or a callback; ``stop()``
+sends STOP at once. Every way it ends leaves the robot halted and a report.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import queue
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from .errors import VCPPError
+from .igtl import SensorMessage, StatusMessage, StringMessage, TransformMessage
+from .plan_files import load_plan
+from .robot import Robot
+from .robot_protocol import (STATUS_OK, Connection, ConnectionLost, command, joints_query, keepalive_query,
+                             target_messages)
+
+
+@dataclass
+class Progress:
+    """One feedback event: ``kind`` is ``phase``, ``reached``, ``joints``, ``reconnecting``, ``done``, ``stopped`` or ``failed``."""
+
+    kind: str
+    reached: int = 0  # waypoints done so far
+    total: int = 0
+    index: int = -1  # plan waypoint index for 'reached'
+    coverage: float = 0.0  # fraction of the hematoma's voxels visited so far
+    eta_s: float = float("nan")
+    q: list[float] | None = None
+    message: str = ""
+
+
+@dataclass
+class ExecutionReport:
+    """How an execution ended: ``outcome`` done | stopped | failed; the waypoints executed."""
+
+    outcome: str
+    reached: int
+    total: int
+    last_index: int
+    reconnects: int
+    message: str = ""
+    latencies_s: list[float] = field(default_factory=list)
+
+
+def plan_id(plan_doc: dict) -> str:
+    """A stable id of a plan's motion: SHA-256 of its waypoint configurations."""
+    h = hashlib.sha256()
+    for w in plan_doc["waypoints"]:
+        h.update(np.asarray(w["q"], "<f8").tobytes())
+    return h.hexdigest()[:20]
+
+
+def validate_plan(doc: dict) -> Robot:
+    """The plan's robot; every waypoint within its joint limits, or VCPPError before anything is sent."""
+    try:
+        robot = Robot.from_dict(doc["robot"])
+    except (KeyError, TypeError) as exc:
+        raise VCPPError(f"the plan has no usable robot description ({exc})") from None
+    q = np.array([w["q"] for w in doc["waypoints"]], float).reshape(-1, 3)
+    if len(q) == 0:
+        raise VCPPError("the plan has no waypoints: nothing to execute")
+    bad = np.nonzero(~robot.within_limits(q))[0]
+    if len(bad):
+        raise VCPPError(f"waypoint {bad[0]} of the plan is outside the joint limits: the plan was not sent")
+    for i, w in enumerate(doc["waypoints"]):
+        if w.get("index", i) != i:
+            raise VCPPError(f"waypoint {i} carries index {w.get('index')}: the plan file is damaged")
+    return robot
+
+
+class Journal:
+    """Append-only JSON-lines record of an execution: which waypoints were reached."""
+
+    def __init__(self, path: str | os.PathLike):
+        self.path = Path(path)
+
+    def last_reached(self, pid: str) -> int:
+        """The last reached waypoint index of plan ``pid`` recorded here (-1 none)."""
+        last = -1
+        if not self.path.exists():
+            return last
+        for line in self.path.read_text(encoding="utf-8").splitlines():
+            try:
+                ev = json.loads(line)
+            except ValueError:
+                continue  # a torn last line after a crash
+            if ev.get("event") == "start" and ev.get("plan_id") != pid:
+                raise VCPPError(f"journal {self.path} belongs to another plan: give a new --journal or the right plan")
+            if ev.get("event") == "reached":
+                last = max(last, int(ev["index"]))
+        return last
+
+    def write(self, **event) -> None:
+        with self.path.open("a", encoding="utf-8") as f:
+            f.write(json.dumps(event) + "\n")
+            f.flush()
+            os.fsync(f.fileno())
+
+
+class PlanExecution:
+    """Runs one plan on the controller at ``host:port`` (see the module docstring)."""
+
+    def __init__(self, plan_path: str | os.PathLike, host: str = "127.0.0.1", port: int = 18944,
+                 journal: str | os.PathLike | None = None, resume: bool = False, window: int = 8,
+                 connect_timeout: float = 5.0, silence_s: float = 1.5, keepalive_s: float = 0.4,
+                 reconnect_for_s: float = 30.0, callback: Callable[[Progress], None] | None = None):
+        self.doc = load_plan(plan_path)
+        self.robot = validate_plan(self.doc)
+        self.plan_path = str(plan_path)
+        self.pid = plan_id(self.doc)
+        self.q = np.array([w["q"] for w in self.doc["waypoints"]], float)
+        self.tips = np.array([w["tip_ras"] for w in self.doc["waypoints"]], float)
+        self.kinds = [w["kind"] for w in self.doc["waypoints"]]
+        self.robot_to_ras = np.array(self.doc["robot_to_ras"], float)
+        self.voxels = int(self.doc.get("metrics", {}).get("voxels") or 0)
+        self.host, self.port = host, int(port)
+        self.window = max(1, int(window))
+        self.connect_timeout = connect_timeout
+        self.silence_s = silence_s
+        self.keepalive_s = keepalive_s
+        self.reconnect_for_s = reconnect_for_s
+        self.callback = callback
+        self.events: "queue.Queue[Progress]" = queue.Queue()
+        self.journal = Journal(journal) if journal else None
+        self.last = -1
+        if self.journal and resume:
+            self.last = self.journal.last_reached(self.pid)
+        elif self.journal and self.journal.path.exists() and self.journal.path.stat().st_size:
+            raise VCPPError(f"journal {self.journal.path} exists: pass --resume to continue it, or choose a new file")
+        self._stop = threading.Event()
+        self._emergency = False
+        self._thread: threading.Thread | None = None
+        self._cmd = 0
+        self.report: ExecutionReport | None = None
+        self.reconnects = 0
+        self._sent_at: dict[int, float] = {}
+        self.latencies: list[float] = []
+        self.current_q: np.ndarray | None = None
+
+    # --------------------------------------------------------------- API --
+    def start(self) -> "PlanExecution":
+        """Run in a background thread (the GUI never blocks)."""
+        self._thread = threading.Thread(target=self.run, name="vcpp-execute", daemon=True)
+        self._thread.start()
+        return self
+
+    def stop(self, emergency: bool = False) -> None:
+        """Ask for STOP (or EMERGENCY) as soon as possible; the run then ends 'stopped'."""
+        self._emergency = self._emergency or emergency
+        self._stop.set()
+
+    def wait(self, timeout: float | None = None) -> ExecutionReport | None:
+        if self._thread:
+            self._thread.join(timeout)
+        return self.report
+
+    # ------------------------------------------------------------ running --
+    def _emit(self, ev: Progress) -> None:
+        self.events.put(ev)
+        if self.callback:
+            self.callback(ev)
+
+    def _progress(self, kind: str, **kw) -> Progress:
+        total = len(self.q)
+        done = self.last + 1
+        visits = sum(1 for k in self.kinds[:done] if k != "via")
+        cov = visits / self.voxels if self.voxels else 0.0
+        return Progress(kind, reached=done, total=total, coverage=cov, **kw)
+
+    def run(self) -> ExecutionReport:
+        """Execute synchronously (``start()`` runs this in a thread)."""
+        if self.journal and self.last < 0:
+            self.journal.write(event="start", plan=self.plan_path, plan_id=self.pid, waypoints=len(self.q), t=time.time())
+        t_start = time.monotonic()
+        reached_at_start = self.last + 1
+        conn: Connection | None = None
+        outcome, message = "failed", ""
+        lost_since: float | None = None
+        backoff = 0.1
+        try:
+            while self.last + 1 < len(self.q):
+                if self._stop.is_set():
+                    outcome = "stopped"
+                    break
+                try:
+                    conn = Connection.connect(self.host, self.port, self.connect_timeout)
+                except OSError as exc:
+                    lost_since = lost_since or time.monotonic()
+                    if time.monotonic() - lost_since > self.reconnect_for_s:
+                        raise VCPPError(f"cannot reach the robot controller at {self.host}:{self.port} ({exc})") from None
+                    self._emit(self._progress("reconnecting", message=f"retrying in {backoff:.1f} s: {exc}"))
+                    time.sleep(backoff)
+                    backoff = min(backoff * 2, 2.0)
+                    continue
+                try:
+                    self._session(conn, t_start, reached_at_start)
+                    lost_since, backoff = None, 0.1
+                except ConnectionLost as exc:
+                    conn.close()
+                    conn = None
+                    self.reconnects += 1
+                    lost_since = lost_since or time.monotonic()
+                    if time.monotonic() - lost_since > self.reconnect_for_s:
+                        raise VCPPError(f"the connection to the robot was lost and did not come back ({exc})") from None
+                    self._emit(self._progress("reconnecting", message=str(exc)))
+                    time.sleep(backoff)
+                    backoff = min(backoff * 2, 2.0)
+            else:
+                outcome = "done"
+        except VCPPError as exc:
+            outcome, message = "failed", str(exc)
+        finally:
+            if outcome != "done":
+                self._halt(conn)
+            if conn is not None:
+                conn.close()
+        if self.journal:
+            self.journal.write(event=outcome, last_index=self.last, message=message, t=time.time())
+        self.report = ExecutionReport(outcome, self.last + 1, len(self.q), self.last, self.reconnects, message,
+                                      self.latencies)
+        self._emit(self._progress(outcome, message=message or f"{self.last + 1} of {len(self.q)} waypoints executed"))
+        return self.report
+
+    def _halt(self, conn: Connection | None) -> None:
+        """Best effort STOP/EMERGENCY on the open connection, or on a fresh one."""
+        phase = "EMERGENCY" if self._emergency else "STOP"
+        for attempt in range(2):
+            try:
+                c = conn if (conn is not None and attempt == 0) else Connection.connect(self.host, self.port, 2.0)
+                self._cmd += 1
+                c.send(command(self._cmd, phase))
+                deadline = time.monotonic() + 2.0
+                while time.monotonic() < deadline:
+                    m = c.recv(0.2)
+                    if isinstance(m, StatusMessage) and m.device_name == phase:
+                        return
+            except (ConnectionLost, OSError):
+                continue
+
+    def _phase(self, conn: Connection, phase: str, timeout: float = 10.0) -> None:
+        self._cmd += 1
+        n = self._cmd
+        conn.send(command(n, phase))
+        self._await(conn, lambda m: isinstance(m, StatusMessage) and m.device_name == phase, timeout, phase)
+        self._emit(self._progress("phase", message=phase))
+
+    def _await(self, conn: Connection, pred, timeout: float, what: str):
+        start = time.monotonic()
+        deadline = start + timeout
+        while time.monotonic() < deadline:
+            m = conn.recv(0.1)
+            if m is None:
+                if time.monotonic() - max(start, conn.last_received) > self.silence_s:
+                    raise ConnectionLost(f"no answer to {what} within {self.silence_s} s")
+                continue
+            if pred(m):
+                if isinstance(m, StatusMessage) and m.code != STATUS_OK:
+                    raise VCPPError(f"the controller refused {what}: {m.error_name} {m.status_string}")
+                return m
+        raise ConnectionLost(f"no answer to {what} within {timeout} s")
+
+    def _session(self, conn: Connection, t_start: float, reached_at_start: int) -> None:
+        """One connection's worth of execution; raises ConnectionLost when the link drops."""
+        for phase in ("START_UP", "PLANNING"):
+            self._phase(conn, phase)
+        conn.send(StringMessage(device_name="PLAN_ID", string=self.pid))
+        self._cmd += 1
+        conn.send(TransformMessage(device_name=f"CLB_{self._cmd}", matrix=self.robot_to_ras))
+        self._await(conn, lambda m: isinstance(m, StatusMessage) and m.device_name == "CALIBRATION", 10.0, "CALIBRATION")
+        self._phase(conn, "TARGETING")
+        self._phase(conn, "MOVE_TO_TARGET")
+        # where are we? the controller's progress for this plan, and the joints
+        conn.send(keepalive_query())
+        ka = self._await(conn, lambda m: isinstance(m, StatusMessage) and m.device_name == "KEEPALIVE", 5.0, "KEEPALIVE")
+        controller_last = int(ka.subcode)
+        if controller_last >= len(self.q):
+            raise VCPPError(f"the controller reports waypoint {controller_last} reached, but the plan has {len(self.q)}")
+        for i in range(self.last + 1, controller_last + 1):
+            # reached while our link was down: the controller's word, recorded so a crash does not repeat them
+            if self.journal:
+                self.journal.write(event="reached", index=i, q=self.q[i].tolist(), t=time.time(), source="controller")
+        self.last = max(self.last, controller_last)
+        conn.send(joints_query())
+        js = self._await(conn, lambda m: isinstance(m, SensorMessage) and m.device_name == "CURRENT_JOINTS", 5.0, "joints")
+        self.current_q = np.asarray(js.values, float)
+        next_send = self.last + 1
+        in_flight: list[int] = []
+        last_ping = time.monotonic()
+        while self.last + 1 < len(self.q):
+            if self._stop.is_set():
+                return
+            while len(in_flight) < self.window and next_send < len(self.q):
+                for m in target_messages(next_send, self.q[next_send], self.tips[next_send], self.robot_to_ras):
+                    conn.send(m)
+                self._sent_at[next_send] = time.monotonic()
+                in_flight.append(next_send)
+                next_send += 1
+            now = time.monotonic()
+            if now - last_ping > self.keepalive_s:
+                conn.send(keepalive_query())
+                last_ping = now
+            m = conn.recv(0.05)
+            if m is None:
+                if time.monotonic() - conn.last_received > self.silence_s:
+                    raise ConnectionLost(f"the controller has been silent for {self.silence_s} s")
+                continue
+            if isinstance(m, StatusMessage) and m.device_name == "MOVE_TO_TARGET" and m.error_name == "REACHED":
+                i = int(m.subcode)
+                if i <= self.last:
+                    continue  # already counted
+                if i not in in_flight:
+                    raise VCPPError(f"the controller reported waypoint {i} reached, which was not sent: stopping")
+                # the controller works in order: reaching i means every earlier one in flight was reached
+                # (a report lost to a corrupted message is recovered here)
+                for j in range(self.last + 1, i + 1):
+                    if j in self._sent_at:
+                        self.latencies.append(time.monotonic() - self._sent_at.pop(j))
+                    if self.journal:
+                        self.journal.write(event="reached", index=j, q=self.q[j].tolist(), t=time.time())
+                while in_flight and in_flight[0] <= i:
+                    in_flight.pop(0)
+                self.last = i
+                done_now = self.last + 1 - reached_at_start
+                elapsed = time.monotonic() - t_start
+                eta = elapsed / done_now * (len(self.q) - self.last - 1) if done_now else float("nan")
+                self._emit(self._progress("reached", index=i, eta_s=eta, q=self.q[i].tolist()))
+            elif isinstance(m, StatusMessage) and m.device_name == "TARGET" and m.code != STATUS_OK:
+                raise VCPPError(f"the controller refused waypoint {m.subcode}: {m.error_name} {m.status_string}")
+            elif isinstance(m, StatusMessage) and m.device_name in ("STOP", "EMERGENCY"):
+                raise VCPPError(f"the controller stopped ({m.device_name}): {m.status_string}")
+            elif isinstance(m, SensorMessage) and m.device_name == "CURRENT_JOINTS":
+                self.current_q = np.asarray(m.values, float)
+
+
+def format_progress(ev: Progress, width: int = 30) -> str:
+    """A one-line progress bar: waypoints, coverage so far, time left."""
+    frac = ev.reached / ev.total if ev.total else 0.0
+    bar = "#" * int(frac * width) + "-" * (width - int(frac * width))
+    eta = "--:--" if not np.isfinite(ev.eta_s) else f"{int(ev.eta_s // 60):02d}:{int(ev.eta_s % 60):02d}"
+    return f"[{bar}] {ev.reached}/{ev.total} waypoints  coverage {100 * ev.coverage:5.1f} %  left {eta}"

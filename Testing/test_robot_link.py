@@ -1,0 +1,219 @@
+"""Issue 5, link: a plan executed against the simulated controller process on real loopback sockets."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from conftest import PHANTOMS
+from vcpp import VCPPError
+from vcpp.igtl import StringMessage
+from vcpp.markups import read_trajectory
+from vcpp.pipeline import PlanRequest, run_plan
+from vcpp.plan_files import write_outputs
+from vcpp.robot import robot_by_name
+from vcpp.robot_link import PlanExecution
+from vcpp.robot_protocol import Connection
+
+
+@pytest.fixture(scope="module")
+def plan_file(tmp_path_factory):
+    """A real plan of the smallest shipped case (about 1 800 waypoints)."""
+    e, t = read_trajectory(PHANTOMS / "case7.trajectory.mrk.json")
+    res = run_plan(PlanRequest(str(PHANTOMS / "case7.seg.nrrd"), tuple(e), tuple(t), robot=robot_by_name("r17")))
+    out = tmp_path_factory.mktemp("plan")
+    return write_outputs(res, out, picture=False)["plan"]
+
+
+class Controller:
+    """The controller as a separate process (``python -m vcpp controller``), on a free port."""
+
+    def __init__(self, tmp: Path, *args: str):
+        self.log = tmp / f"controller-{time.monotonic_ns()}.log"
+        self.proc = subprocess.Popen([sys.executable, "-m", "vcpp", "controller", "--port", "0", "--log", str(self.log),
+                                      *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        line = self.proc.stdout.readline()
+        assert "listening" in line, line + self.proc.stderr.read()
+        self.port = int(line.split(":")[1].split()[0])
+
+    def events(self, kind: str) -> list[dict]:
+        out = []
+        for line in self.log.read_text().splitlines():
+            ev = json.loads(line)
+            if ev["event"] == kind:
+                out.append(ev)
+        return out
+
+    def close(self) -> None:
+        self.proc.send_signal(signal.SIGINT)
+        try:
+            self.proc.wait(5)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+
+
+@pytest.fixture
+def controller(tmp_path):
+    made = []
+
+    def make(*args):
+        c = Controller(tmp_path, *args)
+        made.append(c)
+        return c
+
+    yield make
+    for c in made:
+        c.close()
+
+
+def waypoint_count(plan_file) -> int:
+    return len(json.loads(Path(plan_file).read_text())["waypoints"])
+
+
+def assert_each_once_in_order(ctl: Controller, n: int) -> None:
+    idx = [e["index"] for e in ctl.events("reached")]
+    assert idx == list(range(n))
+
+
+def test_whole_plan_executed_once_in_order(plan_file, controller, tmp_path):
+    ctl = controller("--time-scale", "0")
+    ex = PlanExecution(plan_file, port=ctl.port, journal=tmp_path / "j.jsonl")
+    report = ex.run()
+    n = waypoint_count(plan_file)
+    assert report.outcome == "done" and report.reached == n
+    assert_each_once_in_order(ctl, n)
+    # the joints the controller ended at are the plan's last configuration
+    doc = json.loads(Path(plan_file).read_text())
+    assert np.allclose(ctl.events("reached")[-1]["q"], doc["waypoints"][-1]["q"])
+    journal = [json.loads(x) for x in (tmp_path / "j.jsonl").read_text().splitlines()]
+    assert [j["index"] for j in journal if j["event"] == "reached"] == list(range(n))
+    assert journal[-1]["event"] == "done"
+    # progress events reached the queue, ending with 'done'
+    events = []
+    while not ex.events.empty():
+        events.append(ex.events.get_nowait())
+    assert events[-1].kind == "done" and sum(e.kind == "reached" for e in events) == n
+
+
+def test_dropped_connections_resume_without_skipping_or_repeating(plan_file, controller):
+    ctl = controller("--time-scale", "0", "--drop-every", "700")
+    report = PlanExecution(plan_file, port=ctl.port).run()
+    n = waypoint_count(plan_file)
+    assert report.outcome == "done" and report.reconnects >= 3
+    assert_each_once_in_order(ctl, n)
+    assert len(ctl.events("disconnected")) >= 3
+
+
+def test_killed_client_resumes_from_its_journal(plan_file, controller, tmp_path):
+    ctl = controller("--time-scale", "0.0005")
+    journal = tmp_path / "crash.jsonl"
+    cmd = [sys.executable, "-m", "vcpp", "execute", str(plan_file), "--port", str(ctl.port), "--journal", str(journal),
+           "--quiet"]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    deadline = time.monotonic() + 60
+    while time.monotonic() < deadline:
+        if journal.exists() and journal.read_text().count('"reached"') > 100:
+            break
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGKILL)  # a crash: no STOP, no goodbye
+    proc.wait()
+    n = waypoint_count(plan_file)
+    partial = len(ctl.events("reached"))
+    assert 0 < partial < n
+    r = subprocess.run(cmd + ["--resume"], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert f"done: {n} of {n}" in r.stdout
+    assert_each_once_in_order(ctl, n)
+
+
+def test_stall_is_noticed_and_survived(plan_file, controller):
+    ctl = controller("--time-scale", "0", "--stall-after", "40", "--stall-seconds", "4")
+    t0 = time.monotonic()
+    ex = PlanExecution(plan_file, port=ctl.port, silence_s=1.5)
+    report = ex.run()
+    assert report.outcome == "done" and report.reconnects >= 1
+    assert_each_once_in_order(ctl, waypoint_count(plan_file))
+    assert time.monotonic() - t0 < 30
+
+
+def test_corrupted_feedback_is_skipped(plan_file, controller):
+    ctl = controller("--time-scale", "0", "--corrupt-sent", "60")
+    ex = PlanExecution(plan_file, port=ctl.port)
+    report = ex.run()
+    assert report.outcome == "done"
+    assert_each_once_in_order(ctl, waypoint_count(plan_file))
+
+
+def test_refused_target_fails_cleanly_with_the_robot_stopped(plan_file, controller):
+    ctl = controller("--time-scale", "0", "--refuse", "25")
+    report = PlanExecution(plan_file, port=ctl.port).run()
+    assert report.outcome == "failed" and "waypoint 25" in report.message
+    reached = [e["index"] for e in ctl.events("reached")]
+    assert reached == list(range(len(reached))) and 25 not in reached
+    assert ctl.events("halt")  # STOP was sent
+
+
+def test_stop_halts_the_robot(plan_file, controller):
+    ctl = controller("--time-scale", "0.02")
+    ex = PlanExecution(plan_file, port=ctl.port).start()
+    deadline = time.monotonic() + 30
+    while time.monotonic() < deadline and ex.last < 5:
+        time.sleep(0.02)
+    ex.stop()
+    report = ex.wait(10)
+    assert report.outcome == "stopped" and 5 <= report.reached < waypoint_count(plan_file)
+    assert ctl.events("halt")[-1]["phase"] == "STOP"
+    time.sleep(0.3)
+    assert len(ctl.events("reached")) <= report.reached + 1  # nothing moves after the stop
+
+
+def test_invalid_plan_sends_nothing(plan_file, controller, tmp_path):
+    doc = json.loads(Path(plan_file).read_text())
+    doc["waypoints"][3]["q"][1] = 50.0  # beta2 > 0: the outer tube beyond its limit
+    bad = tmp_path / "bad.json"
+    bad.write_text(json.dumps(doc))
+    ctl = controller("--time-scale", "0")
+    with pytest.raises(VCPPError, match="waypoint 3 .* outside the joint limits"):
+        PlanExecution(bad, port=ctl.port)
+    time.sleep(0.2)
+    assert not ctl.events("received")
+
+
+def test_garbage_closes_that_connection_and_the_server_keeps_serving(plan_file, controller):
+    ctl = controller("--time-scale", "0")
+    s = socket.create_connection(("127.0.0.1", ctl.port))
+    s.sendall(os.urandom(200))
+    s.settimeout(5)
+    assert s.recv(10) == b""  # the controller hung up
+    s.close()
+    conn = Connection.connect("127.0.0.1", ctl.port)
+    conn.send(StringMessage(device_name="CMD_1", string="START_UP"))
+    got = [conn.recv(2.0), conn.recv(2.0)]
+    assert got[0].device_name == "ACK_1" and got[1].device_name == "START_UP" and got[1].code == 1
+    conn.close()
+
+
+def test_emergency_latches_until_start_up(controller):
+    ctl = controller("--time-scale", "0")
+    conn = Connection.connect("127.0.0.1", ctl.port)
+
+    def phase(n, name):
+        conn.send(StringMessage(device_name=f"CMD_{n}", string=name))
+        ackm, st = conn.recv(2.0), conn.recv(2.0)
+        assert ackm.device_name == f"ACK_{n}"
+        return st
+
+    assert phase(1, "EMERGENCY").code == 1
+    assert phase(2, "MOVE_TO_TARGET").code == 19  # not ready: latched
+    assert phase(3, "START_UP").code == 1
+    assert phase(4, "MOVE_TO_TARGET").code == 1
+    conn.close()
