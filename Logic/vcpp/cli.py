@@ -208,8 +208,11 @@ def cmd_plan(args) -> int:
     from .planner import PlannerParams
     from .render import plot_plans
 
+    from .checks import warm_up
+
     planners = ["vcpp", "layered"] if args.planner == "both" else [args.planner]
     request = _request(args, planners[0])
+    warm_up()  # load the compiled kernels before the clock starts
     prep = prepare(request)
     results = []
     for name in planners:

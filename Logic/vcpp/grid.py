@@ -235,6 +235,44 @@ def resample_onto(grid: VoxelGrid, reference: VoxelGrid, transform_ras: np.ndarr
     return reference.with_mask(out.reshape(reference.shape))
 
 
+def sample_onto(image: LabelImage, labels, ijk_to_ras: np.ndarray, shape: tuple[int, int, int],
+                target_to_source_ras: np.ndarray | None = None, subsamples: int = 3) -> np.ndarray:
+    """Resample a labelmap's label(s) onto another grid of any orientation and spacing.
+
+    Each target voxel is sampled at ``subsamples``^3 points (nearest source
+    voxel, through ``target_to_source_ras``: a 4x4 map from the target grid's RAS
+    to the image's RAS, identity by default) and is inside when more than half
+    of them are. Returns a boolean mask of ``shape``.
+    """
+    src = np.isin(image.data, np.atleast_1d(labels))
+    t = np.eye(4) if target_to_source_ras is None else _check_matrix(target_to_source_ras, "transform")
+    m = np.linalg.inv(image.ijk_to_ras) @ t @ np.asarray(ijk_to_ras, float)
+    offsets = (np.arange(subsamples) + 0.5) / subsamples - 0.5
+    sub = np.stack(np.meshgrid(offsets, offsets, offsets, indexing="ij"), axis=-1).reshape(-1, 3)
+    idx = np.stack(np.meshgrid(*(np.arange(n) for n in shape), indexing="ij"), axis=-1).reshape(-1, 3).astype(float)
+    count = np.zeros(len(idx), dtype=np.int32)
+    lim = np.array(src.shape)
+    for o in sub:
+        p = np.rint((idx + o) @ m[:3, :3].T + m[:3, 3]).astype(np.int64)
+        ok = np.all((p >= 0) & (p < lim), axis=1)
+        hit = np.zeros(len(idx), dtype=bool)
+        q = p[ok]
+        hit[ok] = src[q[:, 0], q[:, 1], q[:, 2]]
+        count += hit
+    return (2 * count > len(sub)).reshape(shape)
+
+
+def covering_grid(reference: VoxelGrid, extra_ras: np.ndarray, pad: int = 1) -> VoxelGrid:
+    """An empty grid on ``reference``'s lattice (same axes, spacing, voxel centres) grown to also cover
+    the RAS points ``extra_ras`` (n, 3); ``reference``'s voxel (0, 0, 0) is at ``offset`` in the result."""
+    ijk = reference.ras_to_ijk_points(np.asarray(extra_ras, float).reshape(-1, 3))
+    lo = np.minimum(np.floor(ijk.min(axis=0)).astype(int) - pad, 0) if len(ijk) else np.zeros(3, int)
+    hi = np.maximum(np.ceil(ijk.max(axis=0)).astype(int) + pad, np.array(reference.shape) - 1) if len(ijk) else np.array(reference.shape) - 1
+    m = reference.ijk_to_ras.copy()
+    m[:3, 3] = m[:3, :3] @ lo + m[:3, 3]
+    return VoxelGrid(np.zeros(tuple(hi - lo + 1), dtype=bool), m)
+
+
 def select_component(grid: VoxelGrid, component: str | int = "largest") -> tuple[VoxelGrid, list[str]]:
     """Keep one connected piece of the mask; return it and warnings for what was dropped.
 

@@ -33,17 +33,22 @@ RESIDUAL_TARGET_ML = 15.0
 
 def tip_path(ws: Workspace, q: np.ndarray, step: float) -> np.ndarray:
     """Robot-frame tip samples along every synchronous move of ``q``, at most ``step`` mm apart."""
+    return tip_path_points(ws.robot, q, step)
+
+
+def tip_path_points(robot, q: np.ndarray, step: float) -> np.ndarray:
+    """Robot-frame tip samples along every synchronous move of ``q`` (``Robot``), at most ``step`` mm apart."""
     q = np.atleast_2d(q)
     if len(q) < 2:
-        return ws.robot.fk(q)
+        return robot.fk(q)
     qa, qb = q[:-1], q[1:]
-    counts = np.maximum(motion_instants(ws.robot, qa, qb, step), 2)
+    counts = np.maximum(motion_instants(robot, qa, qb, step), 2)
     starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
     owner = np.repeat(np.arange(len(counts)), counts)
     t = (np.arange(len(owner)) - starts[owner]) / (counts[owner] - 1)
     dq = qb - qa
-    dq[:, 2] = ws.robot.angle_difference(qa[:, 2], qb[:, 2])
-    return ws.robot.fk(qa[owner] + t[:, None] * dq[owner])
+    dq[:, 2] = robot.angle_difference(qa[:, 2], qb[:, 2])
+    return robot.fk(qa[owner] + t[:, None] * dq[owner])
 
 
 def tip_path_length(ws: Workspace, q: np.ndarray, step: float = TIP_STEP_MM) -> float:
@@ -60,7 +65,12 @@ def tip_path_length(ws: Workspace, q: np.ndarray, step: float = TIP_STEP_MM) -> 
 
 def swept_mask(ws: Workspace, tip_ras: np.ndarray, radius_mm: float) -> np.ndarray:
     """Hematoma voxels whose centre lies within ``radius_mm`` of a sampled tip position."""
-    grid = ws.hematoma
+    return within_radius(ws.hematoma, tip_ras, radius_mm)
+
+
+def within_radius(grid, tip_ras: np.ndarray, radius_mm: float) -> np.ndarray:
+    """Voxels of ``grid``'s mask whose centre lies within ``radius_mm`` of one of the RAS points
+    (each point taken at its nearest voxel centre)."""
     mark = np.zeros(grid.shape, dtype=bool)
     ijk = np.rint(grid.ras_to_ijk_points(tip_ras)).astype(np.int64)
     ok = np.all((ijk >= 0) & (ijk < np.array(grid.shape)), axis=1)
@@ -78,8 +88,8 @@ def compute_metrics(ws: Workspace, reach: Reachability, plan: Plan, aspiration_r
     """All metrics of a plan (see the module docstring). Pure function of its inputs."""
     q = plan.q
     robot = ws.robot
-    visits = [i for i, k in enumerate(plan.kind) if k != "via"]
-    visited_voxels = {tuple(v) for v in plan.voxel[visits]} if visits else set()
+    visits = np.nonzero(plan.visit_mask)[0] if len(plan) else []
+    visited_voxels = {tuple(v) for v in plan.voxel[visits]} if len(visits) else set()
     n_h = ws.hematoma.voxels
     n_t = ws.tips.voxels
     if len(q) >= 2:
@@ -102,7 +112,7 @@ def compute_metrics(ws: Workspace, reach: Reachability, plan: Plan, aspiration_r
         "voxels": n_h,
         "shrunk_voxels": n_t,
         "visits": len(visits),
-        "via_points": len(q) - len(visits),
+        "via_points": int(sum(k == "via" for k in plan.kind)),
         "waypoints": len(q),
         "dist_q": dist_q,
         "cost_sum": cost_sum,

@@ -36,7 +36,7 @@ def plan_document(result: PlanResult) -> dict:
     waypoints = []
     for i, k in enumerate(p.kind):
         w = {"index": i, "kind": k, "q": [float(v) for v in p.q[i]], "tip_ras": [float(v) for v in p.tip_ras[i]]}
-        if k != "via":
+        if k != "via" and p.voxel[i][0] >= 0:
             w["voxel"] = [int(v) for v in p.voxel[i]]
         waypoints.append(w)
     return {
@@ -77,7 +77,7 @@ def waypoints_csv(result: PlanResult) -> str:
     w.writerow(["index", "kind", "beta1_mm", "beta2_mm", "alpha_rad", "tip_r_mm", "tip_a_mm", "tip_s_mm", "voxel_i", "voxel_j", "voxel_k"])
     p = result.plan
     for i, k in enumerate(p.kind):
-        vox = ["", "", ""] if k == "via" else [int(v) for v in p.voxel[i]]
+        vox = ["", "", ""] if (k == "via" or p.voxel[i][0] < 0) else [int(v) for v in p.voxel[i]]
         w.writerow([i, k, *(f"{v:.6f}" for v in p.q[i]), *(f"{v:.4f}" for v in p.tip_ras[i]), *vox])
     return buf.getvalue()
 

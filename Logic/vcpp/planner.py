@@ -46,6 +46,7 @@ class PlannerParams:
     seed: int = 0
     start_ras: tuple[float, float, float] | None = None
     final_ras: tuple[float, float, float] | None = None
+    start_q: tuple[float, float, float] | None = None  # start from this configuration (re-planning)
 
     def __post_init__(self) -> None:
         if self.planner not in PLANNERS:
@@ -67,6 +68,7 @@ class PlannerParams:
             "seed": int(self.seed),
             "start_ras": list(self.start_ras) if self.start_ras is not None else None,
             "final_ras": list(self.final_ras) if self.final_ras is not None else None,
+            "start_q": list(self.start_q) if self.start_q is not None else None,
         }
 
 
@@ -93,7 +95,8 @@ class Plan:
 
     @property
     def visit_mask(self) -> np.ndarray:
-        return np.array([k != "via" for k in self.kind], dtype=bool)
+        """Waypoints that visit a voxel (not vias, not a start configuration given by the user)."""
+        return np.array([k != "via" for k in self.kind], dtype=bool) & (self.voxel[:, 0] >= 0 if len(self.kind) else True)
 
 
 def _start_index(reach: Reachability, idx: np.ndarray, point: np.ndarray) -> int:
@@ -106,11 +109,9 @@ def _on_axis(radial: np.ndarray, ws: Workspace) -> np.ndarray:
     return radial < 1e-6
 
 
-def vcpp_order(ws: Workspace, reach: Reachability, params: PlannerParams, cand: np.ndarray,
+def vcpp_order(ws: Workspace, params: PlannerParams, q: np.ndarray, tips: np.ndarray,
                start: int) -> tuple[np.ndarray, np.ndarray, float]:
-    """VCPP visit order over ``cand`` (indices into ``reach``), from ``cand[start]``; alphas; shell width."""
-    q = reach.q[cand]
-    tips = reach.tips_ras[cand]
+    """VCPP visit order over configurations ``q`` with tips ``tips`` (RAS), from ``start``; alphas; shell width."""
     centroid = ws.hematoma.centroid_ras()
     # shell width: the rounded-up largest centroid-to-surface distance over N (paper, Section IV-B)
     surface = ws.hematoma.mask & ~_eroded(ws.hematoma.mask)
@@ -119,7 +120,7 @@ def vcpp_order(ws: Workspace, reach: Reachability, params: PlannerParams, cand: 
     dist = np.linalg.norm(tips - tips[start], axis=1)
     shell = np.minimum((dist / width).astype(np.int64), params.shells - 1)
     rng = np.random.default_rng(params.seed)
-    priority = rng.permutation(len(cand))
+    priority = rng.permutation(len(q))
     radial = ws.robot.radial_offset(ws.robot.lengths(q)[1])
     order, alpha = greedy_order(q, radial, _on_axis(radial, ws), shell, priority, start, params.weights,
                                 ws.robot.free_rotation)
@@ -159,15 +160,30 @@ def plan(ws: Workspace, reach: Reachability, params: PlannerParams = PlannerPara
     start_point = np.asarray(params.start_ras, float) if params.start_ras is not None else centroid
     alpha = reach.q[cand, 2].copy()
     width = 0.0
+    q_all, tips_all = reach.q[cand], reach.tips_ras[cand]
+    start_q = None if params.start_q is None else np.asarray(params.start_q, float)
+    if start_q is not None:
+        if start_q.shape != (3,) or not np.all(np.isfinite(start_q)):
+            raise VCPPError(f"the start configuration must be three finite numbers beta1,beta2,alpha, got {params.start_q}")
+        if not ws.robot.within_limits(start_q):
+            raise VCPPError("the start configuration is outside the robot's joint limits")
     if params.planner == "vcpp":
-        start = _start_index(reach, cand, start_point)
-        if final is not None and final == start and len(cand) > 1:
-            raise VCPPError("the final point is the start point: give a final point elsewhere in the hematoma")
         sub = np.arange(len(cand)) if final is None else np.delete(np.arange(len(cand)), final)
-        start_sub = int(np.nonzero(sub == start)[0][0])
-        order_sub, alpha_sub, width = vcpp_order(ws, reach, params, cand[sub], start_sub)
-        order = sub[order_sub]
-        alpha[sub] = alpha_sub
+        if start_q is None:
+            start = _start_index(reach, cand, start_point)
+            if final is not None and final == start and len(cand) > 1:
+                raise VCPPError("the final point is the start point: give a final point elsewhere in the hematoma")
+            start_sub = int(np.nonzero(sub == start)[0][0])
+            order_sub, alpha_sub, width = vcpp_order(ws, params, q_all[sub], tips_all[sub], start_sub)
+            order = sub[order_sub]
+            alpha[sub] = alpha_sub
+        else:
+            # the robot's current configuration leads the tour as a pseudo-voxel of its own
+            tip0 = transform_points(ws.robot_to_ras, ws.robot.fk(start_q))
+            q_ext = np.vstack([start_q, q_all[sub]])
+            order_ext, alpha_ext, width = vcpp_order(ws, params, q_ext, np.vstack([tip0, tips_all[sub]]), 0)
+            order = sub[order_ext[1:] - 1]
+            alpha[sub] = alpha_ext[1:]
     else:
         order = layered_order(ws, reach, cand)
         if final is not None:
@@ -175,7 +191,7 @@ def plan(ws: Workspace, reach: Reachability, params: PlannerParams = PlannerPara
         # on-axis voxels keep the previous alpha (least actuator change), as in VCPP
         radial = ws.robot.radial_offset(ws.robot.lengths(reach.q[cand])[1])
         axis = _on_axis(radial, ws)
-        prev = alpha[order[0]]
+        prev = alpha[order[0]] if start_q is None else start_q[2]
         for i in order:
             if axis[i]:
                 alpha[i] = prev
@@ -187,11 +203,19 @@ def plan(ws: Workspace, reach: Reachability, params: PlannerParams = PlannerPara
     q = reach.q[cand].copy()
     q[:, 2] = alpha
     visits_q = q[order]
+    tips = reach.tips_ras[cand[order]]
+    voxels = reach.indices[cand[order]]
     kinds = ["visit"] * len(order)
-    kinds[0] = "start"
+    if start_q is None:
+        kinds[0] = "start"
+    else:
+        visits_q = np.vstack([start_q, visits_q])
+        tips = np.vstack([transform_points(ws.robot_to_ras, ws.robot.fk(start_q)), tips])
+        voxels = np.vstack([[-1, -1, -1], voxels])
+        kinds = ["start"] + kinds
     if final is not None and len(order) > 1:
         kinds[-1] = "final"
-    out = _assemble(ws, params, visits_q, reach.tips_ras[cand[order]], reach.indices[cand[order]], kinds)
+    out = _assemble(ws, params, visits_q, tips, voxels, kinds)
     out.shell_width_mm = width
     out.tour_s = time.perf_counter() - t0
     return out

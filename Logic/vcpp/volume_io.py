@@ -276,22 +276,33 @@ def _read_vtk_mesh(p: Path):
 
 
 def voxelize_mesh(vertices: np.ndarray, faces: np.ndarray, voxel_size: float = 1.0) -> VoxelGrid:
-    """Voxel centres inside a closed surface (RAS), on an RAS-aligned isotropic grid.
-
-    Uses VTK's polydata-to-stencil scan conversion (what Slicer uses for closed
-    surface -> binary labelmap).
-    """
-    from vtkmodules.util.numpy_support import numpy_to_vtk, numpy_to_vtkIdTypeArray, vtk_to_numpy
-    from vtkmodules.vtkCommonCore import vtkPoints
-    from vtkmodules.vtkCommonDataModel import vtkCellArray, vtkImageData, vtkPolyData
-    from vtkmodules.vtkImagingStencil import vtkImageStencilToImage, vtkPolyDataToImageStencil
-
+    """Voxel centres inside a closed surface (RAS), on an RAS-aligned isotropic grid around it."""
     lo = vertices.min(axis=0)
     hi = vertices.max(axis=0)
     n = np.ceil((hi - lo) / voxel_size).astype(int) + 3
-    origin = (lo + hi) / 2 - (n - 1) * voxel_size / 2
+    m = np.eye(4)
+    m[:3, :3] *= voxel_size
+    m[:3, 3] = (lo + hi) / 2 - (n - 1) * voxel_size / 2
+    return VoxelGrid(voxelize_mesh_onto(vertices, faces, m, tuple(n)), m)
+
+
+def voxelize_mesh_onto(vertices: np.ndarray, faces: np.ndarray, ijk_to_ras: np.ndarray,
+                       shape: tuple[int, int, int]) -> np.ndarray:
+    """Boolean mask of the voxel centres of any grid (``ijk_to_ras``, ``shape``) inside a closed surface.
+
+    The surface is taken into the grid's index space, where VTK's polydata-to-stencil
+    scan conversion (what Slicer uses for closed surface -> binary labelmap) works on
+    unit voxels, so any orientation and spacing is handled exactly.
+    """
+    from vtkmodules.util.numpy_support import numpy_to_vtk, numpy_to_vtkIdTypeArray, vtk_to_numpy
+    from vtkmodules.vtkCommonCore import vtkPoints
+    from vtkmodules.vtkCommonDataModel import vtkCellArray, vtkPolyData
+    from vtkmodules.vtkImagingStencil import vtkImageStencilToImage, vtkPolyDataToImageStencil
+
+    inv = np.linalg.inv(np.asarray(ijk_to_ras, float))
+    local = np.asarray(vertices, float) @ inv[:3, :3].T + inv[:3, 3]
     pts = vtkPoints()
-    pts.SetData(numpy_to_vtk(np.ascontiguousarray(vertices, dtype=float), deep=True))
+    pts.SetData(numpy_to_vtk(np.ascontiguousarray(local), deep=True))
     offsets = np.arange(0, 3 * len(faces) + 1, 3, dtype=np.int64)
     cells = vtkCellArray()
     cells.SetData(numpy_to_vtkIdTypeArray(offsets, deep=True),
@@ -299,10 +310,11 @@ def voxelize_mesh(vertices: np.ndarray, faces: np.ndarray, voxel_size: float = 1
     poly = vtkPolyData()
     poly.SetPoints(pts)
     poly.SetPolys(cells)
+    n = [int(v) for v in shape]
     stencil = vtkPolyDataToImageStencil()
     stencil.SetInputData(poly)
-    stencil.SetOutputOrigin(*origin)
-    stencil.SetOutputSpacing(voxel_size, voxel_size, voxel_size)
+    stencil.SetOutputOrigin(0.0, 0.0, 0.0)
+    stencil.SetOutputSpacing(1.0, 1.0, 1.0)
     stencil.SetOutputWholeExtent(0, n[0] - 1, 0, n[1] - 1, 0, n[2] - 1)
     to_image = vtkImageStencilToImage()
     to_image.SetInputConnection(stencil.GetOutputPort())
@@ -311,10 +323,8 @@ def voxelize_mesh(vertices: np.ndarray, faces: np.ndarray, voxel_size: float = 1
     to_image.SetOutputScalarTypeToUnsignedChar()
     to_image.Update()
     arr = vtk_to_numpy(to_image.GetOutput().GetPointData().GetScalars()).reshape(n[2], n[1], n[0])
-    m = np.eye(4)
-    m[:3, :3] *= voxel_size
-    m[:3, 3] = origin
-    return VoxelGrid(np.transpose(arr, (2, 1, 0)) > 0, m)
+    mask = np.transpose(arr, (2, 1, 0)) > 0
+    return mask
 
 
 def mesh_volume_ml(vertices: np.ndarray, faces: np.ndarray) -> float:
@@ -376,6 +386,65 @@ def load_hematoma(
         raise VCPPError(f"{p}: the structure is smaller than one {voxel_size} mm voxel; use a smaller --voxel-size")
     grid, warnings = select_component(grid, component)
     return LoadedVolume(grid, source_ml, source, warnings)
+
+
+def read_structure(path: str | os.PathLike, segment: str | None = None, label: int | None = None,
+                   mesh_space: str = "auto"):
+    """A structure as read, before any resampling: ``("labelmap", LabelImage (0/1), source_ml)`` or
+    ``("mesh", (vertices_ras, faces), source_ml)``."""
+    p = _require_file(path)
+    suffix = _suffix(p)
+    if suffix in MESH_SUFFIXES:
+        verts, faces = read_mesh(p, mesh_space)
+        return "mesh", (verts, faces), mesh_volume_ml(verts, faces)
+    if suffix in (".seg.nrrd", ".nrrd", ".nhdr"):
+        seg = read_segmentation(p)
+        mask = seg.mask(seg.find(segment, label))
+        m = seg.ijk_to_ras
+    elif suffix in (".nii", ".nii.gz"):
+        image = read_nifti(p)
+        values = [int(v) for v in np.unique(image.data) if v != 0]
+        if label is None:
+            if len(values) != 1:
+                raise VCPPError(f"{p} holds labels {values or 'none'}: choose the structure with --label N")
+            label = values[0]
+        mask = image.data == label
+        m = image.ijk_to_ras
+    else:
+        raise VCPPError(f"{p}: unknown file type '{suffix}'; give one of {', '.join(LABELMAP_SUFFIXES + MESH_SUFFIXES)}")
+    return "labelmap", LabelImage(mask.astype(np.uint8), m), float(mask.sum() * abs(np.linalg.det(m[:3, :3])) / 1000)
+
+
+def structure_bounds_ras(kind: str, data) -> np.ndarray:
+    """RAS corners (8, 3) of a structure's bounding box (voxel faces for labelmaps)."""
+    import itertools
+
+    if kind == "mesh":
+        pts = data[0]
+        lo, hi = pts.min(axis=0), pts.max(axis=0)
+        return np.array(list(itertools.product(*zip(lo, hi))))
+    idx = np.argwhere(data.data > 0)
+    if len(idx) == 0:
+        return np.zeros((0, 3))
+    lo, hi = idx.min(axis=0) - 0.5, idx.max(axis=0) + 0.5
+    c = np.array(list(itertools.product(*zip(lo, hi))))
+    return c @ data.ijk_to_ras[:3, :3].T + data.ijk_to_ras[:3, 3]
+
+
+def structure_onto(kind: str, data, grid: VoxelGrid, grid_to_structure_ras: np.ndarray | None = None) -> np.ndarray:
+    """A structure from :func:`read_structure` as a boolean mask on ``grid``'s geometry.
+
+    ``grid_to_structure_ras`` maps the grid's RAS into the structure's RAS (identity by default).
+    """
+    from .grid import sample_onto
+
+    if kind == "mesh":
+        verts, faces = data
+        if grid_to_structure_ras is not None:
+            inv = np.linalg.inv(grid_to_structure_ras)
+            verts = verts @ inv[:3, :3].T + inv[:3, 3]
+        return voxelize_mesh_onto(verts, faces, grid.ijk_to_ras, grid.shape)
+    return sample_onto(data, 1, grid.ijk_to_ras, grid.shape, grid_to_structure_ras)
 
 
 # --------------------------------------------------------------- writing ---
