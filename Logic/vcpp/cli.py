@@ -244,9 +244,10 @@ def cmd_compare_planners(args) -> int:
 
 # ----------------------------------------------------------------- demo ----
 def cmd_demo(args) -> int:
-    from .markups import read_trajectory
-    from .volume_io import load_hematoma
     from .margin import apply_margin
+    from .markups import read_trajectory
+    from .plan_files import write_outputs
+    from .volume_io import load_hematoma
 
     case = PHANTOM_DIR / f"{args.case}.seg.nrrd"
     if not case.exists():
@@ -265,7 +266,102 @@ def cmd_demo(args) -> int:
         shells=10, jump=15.0, seed=args.seed, start=None, final=None, aspiration_radius=2.0, planner="both",
         out=str(out), tube_at=None,
     )
-    return cmd_plan(ns)
+    rc = cmd_plan(ns)
+    if rc:
+        return rc
+    # the loop after the new CT: simulated aspiration of the VCPP plan, stopped a quarter of the way
+    from .aspiration import aspirate, tip_path_ras, write_scan
+    from .comparison import compare, format_report, write_comparison
+    from .plan_files import load_plan
+    from .replan import replan
+
+    doc = load_plan(out / "vcpp_plan.json")
+    upto = int(0.25 * (len(doc["waypoints"]) - 1))
+    post_path = out / "post_op.seg.nrrd"
+    write_scan(post_path, aspirate(lv.grid, tip_path_ras(doc, upto), 2.0))
+    print(f"\nsimulated procedure: 2 mm aspiration along the tip path up to waypoint {upto}, "
+          f"post-op scan on an oblique grid: {post_path}")
+    cmp = compare(case, post_path, doc)
+    write_comparison(cmp, out)
+    print("Table I style report (pre vs simulated post-op):")
+    print(format_report(cmp.report()))
+    rr = replan(doc, post_path, np.array(doc["waypoints"][upto]["q"]))
+    print(rr.message)
+    if rr.status == "planned":
+        files = write_outputs(rr.result, out, prefix="replan_", picture=True)
+        ch = rr.changes
+        print(f"re-plan from waypoint {upto}: {ch['new_waypoints']} waypoints, tip path {ch['new_dist_r3_mm']:.0f} mm, "
+              f"reachable {100 * ch['reachable_fraction_of_residual']:.1f} % of the residual; wrote {files['plan']}")
+    return 0
+
+
+# ----------------------------------------------- compare, simulate, replan --
+def _transform(args):
+    from .comparison import read_transform
+
+    return read_transform(args.transform) if getattr(args, "transform", None) else None
+
+
+def cmd_compare(args) -> int:
+    from .comparison import compare, format_report, write_comparison
+    from .plan_files import load_plan
+
+    doc = load_plan(args.plan) if args.plan else None
+    cmp = compare(args.pre, args.post, doc, _transform(args), args.segment, args.post_segment, args.label,
+                  args.post_label, args.voxel_size, args.journal)
+    files = write_comparison(cmp, args.out)
+    print(format_report(cmp.report()))
+    print(f"wrote {', '.join(str(f) for f in files.values())}")
+    return 0
+
+
+def cmd_simulate(args) -> int:
+    from .aspiration import aspirate, tip_path_ras, write_scan
+    from .plan_files import load_plan
+    from .volume_io import load_hematoma
+
+    doc = load_plan(args.plan)
+    inp = doc["inputs"]
+    pre = load_hematoma(inp["input"], inp.get("segment"), inp.get("label"), float(inp.get("voxel_size_mm", 1.0)),
+                        inp.get("component") or "largest")
+    post = aspirate(pre.grid, tip_path_ras(doc, args.upto), args.radius)
+    write_scan(args.out, post, oblique=not args.same_grid)
+    print(f"simulated aspiration (radius {args.radius:g} mm) of {pre.grid.volume_ml:.2f} ml: {post.volume_ml:.2f} ml "
+          f"left; wrote {args.out}{'' if args.same_grid else ' on an oblique 0.6 x 0.6 x 3 mm grid'}")
+    return 0
+
+
+def cmd_replan(args) -> int:
+    from .plan_files import load_plan, write_outputs
+    from .replan import current_q_from_journal, replan
+
+    doc = load_plan(args.plan)
+    if args.q is not None and args.journal:
+        raise VCPPError("give either --journal or --q, not both")
+    if args.q is not None:
+        q = np.array(args.q, float)
+    elif args.journal:
+        q = current_q_from_journal(args.journal, doc)
+    else:
+        raise VCPPError("where is the robot? give --journal (the execution journal) or --q BETA1,BETA2,ALPHA")
+    from .checks import warm_up
+
+    warm_up()
+    rr = replan(doc, args.post, q, args.segment, args.label, _transform(args), args.body)
+    print(rr.message)
+    if rr.status != "planned":
+        return 0
+    files = write_outputs(rr.result, args.out, prefix="replan_")
+    ch = rr.changes
+    print(f"residual {ch['residual_ml']:.2f} ml (was {ch['original_hematoma_ml'] or float('nan'):.2f} ml); "
+          f"reachable {100 * ch['reachable_fraction_of_residual']:.1f} % of it, swept coverage "
+          f"{100 * ch['swept_coverage_of_residual']:.1f} %; {ch['new_waypoints']} waypoints "
+          f"(was {ch['original_waypoints']}), tip path {ch['new_dist_r3_mm']:.0f} mm "
+          f"(was {ch['original_dist_r3_mm'] or float('nan'):.0f} mm), about {ch['new_est_time_s'] / 60:.1f} min")
+    for t in rr.other_tubes:
+        print(f"  tube {t['tube']:<15} reaches {t['reachable_voxels']} voxels ({100 * t['reachable_fraction']:.1f} % of the residual)")
+    print(f"wrote {', '.join(str(f) for f in files.values())}")
+    return 0
 
 
 # -------------------------------------------------------------- execute ----
@@ -349,6 +445,41 @@ def build_parser() -> argparse.ArgumentParser:
     _add_robot(p, required=False)
     _add_planner(p)
     p.set_defaults(func=cmd_compare_planners)
+
+    p = sub.add_parser("compare", help="pre- vs post-operative segmentation: removed, remaining, outside (segments + report)")
+    p.add_argument("--pre", required=True, help="pre-operative segmentation (any input format)")
+    p.add_argument("--post", required=True, help="post-operative segmentation (any input format, any grid)")
+    p.add_argument("--plan", help="the plan.json that was executed (adds planned coverage)")
+    p.add_argument("--journal", help="the execution journal (adds the duration)")
+    p.add_argument("--transform", help="registration POST RAS -> PRE RAS: a 4x4 matrix text file or an ITK .tfm/.txt")
+    p.add_argument("--segment", help="segment of the pre-op file")
+    p.add_argument("--post-segment", help="segment of the post-op file")
+    p.add_argument("--label", type=int)
+    p.add_argument("--post-label", type=int)
+    p.add_argument("--voxel-size", type=float, default=1.0)
+    p.add_argument("--out", required=True)
+    p.set_defaults(func=cmd_compare)
+
+    p = sub.add_parser("simulate", help="simulated aspiration of a plan: write a synthetic post-op segmentation")
+    p.add_argument("plan", help="plan.json")
+    p.add_argument("--radius", type=float, default=2.0, help="aspiration radius around the tip path in mm (default 2)")
+    p.add_argument("--upto", type=int, help="simulate only up to this waypoint index (a procedure stopped mid-plan)")
+    p.add_argument("--same-grid", action="store_true", help="write on the planning grid instead of a new oblique scan grid")
+    p.add_argument("--out", required=True, help="output .seg.nrrd")
+    p.set_defaults(func=cmd_simulate)
+
+    p = sub.add_parser("replan", help="plan the residual hematoma from the robot's current configuration")
+    p.add_argument("--post", required=True, help="post-operative segmentation")
+    p.add_argument("--plan", required=True, help="the original plan.json (entry frame, tube, parameters)")
+    p.add_argument("--journal", help="execution journal: the robot is at its last reached waypoint")
+    p.add_argument("--q", type=_triple, help="the robot's configuration BETA1,BETA2,ALPHA (mm, mm, rad)")
+    p.add_argument("--transform", help="registration POST RAS -> PRE RAS")
+    p.add_argument("--segment", help="segment of the post-op file")
+    p.add_argument("--label", type=int)
+    p.add_argument("--body", choices=["original+residual", "residual"], default="original+residual",
+                   help="where the tube may be: the original hematoma plus the residual (default), or the residual only")
+    p.add_argument("--out", required=True)
+    p.set_defaults(func=cmd_replan)
 
     p = sub.add_parser("execute", help="send a plan to the robot controller over OpenIGTLink and monitor it")
     p.add_argument("plan", help="plan.json")

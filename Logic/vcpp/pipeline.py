@@ -102,8 +102,11 @@ def load_obstacles(request: PlanRequest) -> list[Obstacle]:
     return out
 
 
-def prepare(request: PlanRequest, hematoma: LoadedVolume | None = None) -> Prepared:
-    """Read (unless ``hematoma`` is given), resample, apply the margin, and compute reachability."""
+def prepare(request: PlanRequest, hematoma: LoadedVolume | None = None, body_grid: VoxelGrid | None = None) -> Prepared:
+    """Read (unless ``hematoma`` is given), resample, apply the margin, and compute reachability.
+
+    ``body_grid`` overrides the volume the tube body must stay in (re-planning passes the
+    original hematoma together with the residual)."""
     t0 = time.perf_counter()
     loaded = hematoma or load_hematoma(request.input, request.segment, request.label, request.voxel_size,
                                        request.component)
@@ -112,7 +115,7 @@ def prepare(request: PlanRequest, hematoma: LoadedVolume | None = None) -> Prepa
     margin = apply_margin(loaded.grid, request.margin_mm, request.margin_method)
     t2 = time.perf_counter()
     frame = EntryFrame.from_points(request.entry_ras, request.target_ras, request.standoff)
-    ws = build_workspace(loaded.grid, margin, request.robot, frame, request.body, obstacles)
+    ws = build_workspace(loaded.grid, margin, request.robot, frame, request.body, obstacles, body_grid=body_grid)
     reach = compute_reachability(ws)
     t3 = time.perf_counter()
     timing = {"read_s": t1 - t0, "grid_s": t2 - t1, "reachability_s": t3 - t2}

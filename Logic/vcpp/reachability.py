@@ -299,15 +299,21 @@ def build_workspace(
     body: str = "hematoma",
     obstacles: list[Obstacle] | None = None,
     step: float | None = None,
+    body_grid: VoxelGrid | None = None,
 ) -> Workspace:
-    """Assemble a :class:`Workspace`; ``body`` is ``"hematoma"`` (default) or ``"shrunk"``."""
+    """Assemble a :class:`Workspace`; ``body`` is ``"hematoma"`` (default) or ``"shrunk"``, or
+    ``body_grid`` gives the volume the tube must stay in explicitly (same grid as the hematoma)."""
     if body not in ("hematoma", "shrunk"):
         raise VCPPError(f"body volume must be 'hematoma' or 'shrunk', got {body!r}")
+    if body_grid is not None and (body_grid.shape != hematoma.shape or
+                                  not np.allclose(body_grid.ijk_to_ras, hematoma.ijk_to_ras)):
+        raise VCPPError("the body volume is not on the hematoma's grid")
     if margin.grid.shape != hematoma.shape or not np.allclose(margin.grid.ijk_to_ras, hematoma.ijk_to_ras):
         raise VCPPError("the margin result is not on the hematoma's grid")
     step = float(step) if step is not None else hematoma.voxel_size / 2
-    return Workspace(robot, frame, hematoma, margin.grid, hematoma if body == "hematoma" else margin.grid,
-                     list(obstacles or []), step)
+    if body_grid is None:
+        body_grid = hematoma if body == "hematoma" else margin.grid
+    return Workspace(robot, frame, hematoma, margin.grid, body_grid, list(obstacles or []), step)
 
 
 def compute_reachability(ws: Workspace) -> Reachability:

@@ -1,0 +1,183 @@
+"""Intraoperative re-planning of the residual hematoma from where the robot stands.
+
+The robot stays mounted: the entry frame and the tube are the original plan's.
+The residual (the post-operative segmentation, every piece of it, brought onto
+the original plan's lattice through RAS or a registration) gets the same safety
+margin relative to its new boundary: the tip targets are the residual shrunk by
+the margin. The tube body may stay where it was allowed before, the original
+hematoma (the aspirated cavity included, the tube has just been there), plus
+the residual: ``body="original+residual"`` (default); ``body="residual"`` keeps
+the tube inside the residual alone, the conservative choice when the brain may
+have collapsed into the cavity. The planner starts from the robot's current
+configuration (from the execution journal, or given). Where the
+current tube reaches too little of it, the other tubes of the set are
+evaluated (the paper: "a second tube can be introduced").
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from .errors import VCPPError
+from .grid import VoxelGrid, covering_grid
+from .pipeline import PlanRequest, PlanResult, plan_prepared, prepare
+from .planner import PlannerParams
+from .robot import TUBES, Robot, robot_by_name
+from .volume_io import LoadedVolume, load_hematoma, read_structure, structure_bounds_ras, structure_onto
+
+#: Below this share of the residual's shrunk volume reachable, other tubes are evaluated.
+TUBE_SWITCH_BELOW = 0.5
+
+
+@dataclass
+class ReplanResult:
+    """A re-plan, or why there is nothing to plan; with what changed and the other tubes' reach."""
+
+    status: str  # "planned" | "nothing-left"
+    message: str
+    residual_ml: float
+    result: PlanResult | None = None
+    start_q: list[float] | None = None
+    changes: dict = field(default_factory=dict)
+    other_tubes: list[dict] = field(default_factory=list)
+
+
+def current_q_from_journal(journal: str | os.PathLike, plan_doc: dict) -> np.ndarray:
+    """The configuration of the last waypoint the journal records as reached (the plan's start if none)."""
+    last = -1
+    for line in Path(journal).read_text(encoding="utf-8").splitlines():
+        try:
+            ev = json.loads(line)
+        except ValueError:
+            continue
+        if ev.get("event") == "reached":
+            last = max(last, int(ev["index"]))
+    return np.array(plan_doc["waypoints"][max(last, 0)]["q"], float)
+
+
+def residual_on_plan_lattice(plan_doc: dict, post_path: str | os.PathLike, segment: str | None = None,
+                             label: int | None = None, post_to_pre_ras: np.ndarray | None = None
+                             ) -> tuple[LoadedVolume, VoxelGrid | None]:
+    """The post-operative hematoma (all pieces) on the original plan's voxel lattice, and the
+    original hematoma on the same grid (None when the plan's input file is not there any more)."""
+    g = plan_doc.get("grid")
+    if not g:
+        raise VCPPError("the plan file has no planning grid: re-plan needs a plan written by VCPP 0.1 or later")
+    kind, data, source_ml = read_structure(post_path, segment, label)
+    t = np.eye(4) if post_to_pre_ras is None else np.asarray(post_to_pre_ras, float)
+    ref = VoxelGrid(np.zeros(tuple(g["shape"]), bool), np.array(g["ijk_to_ras"], float))
+    corners = structure_bounds_ras(kind, data)
+    corners = corners @ t[:3, :3].T + t[:3, 3] if len(corners) else corners
+    # the plan's own grid is included: the original hematoma lies in it
+    grid = covering_grid(ref, np.vstack([corners, ref.ijk_to_ras_points(np.array([[0, 0, 0], np.array(ref.shape) - 1]))]))
+    mask = structure_onto(kind, data, grid, np.linalg.inv(t))
+    original = None
+    inp = plan_doc.get("inputs", {})
+    if inp.get("input") and Path(inp["input"]).exists():
+        pre = load_hematoma(inp["input"], inp.get("segment"), inp.get("label"), float(inp.get("voxel_size_mm", 1.0)),
+                            inp.get("component") or "largest")
+        if pre.grid.shape == ref.shape and np.allclose(pre.grid.ijk_to_ras, ref.ijk_to_ras, atol=1e-6):
+            off = np.rint(grid.ras_to_ijk_points(ref.ijk_to_ras[:3, 3])).astype(int)
+            om = np.zeros(grid.shape, bool)
+            om[off[0]:off[0] + ref.shape[0], off[1]:off[1] + ref.shape[1], off[2]:off[2] + ref.shape[2]] = pre.grid.mask
+            original = grid.with_mask(om)
+    return LoadedVolume(grid.with_mask(mask), source_ml, {"file": str(post_path), "segment": segment}, []), original
+
+
+def _request_from_plan(plan_doc: dict, post_path: str, robot: Robot) -> PlanRequest:
+    inp = plan_doc["inputs"]
+    pl = inp.get("planner", {})
+    params = PlannerParams(planner=pl.get("planner", "vcpp"), weights=tuple(pl.get("weights", (0.7, 0.15, 0.15))),
+                           shells=int(pl.get("shells", 10)), jump_mm=float(pl.get("jump_mm", 15.0)),
+                           seed=int(pl.get("seed", 0)))
+    return PlanRequest(input=post_path, entry_ras=tuple(inp["entry_ras"]), target_ras=tuple(inp["target_ras"]),
+                       robot=robot, voxel_size=float(inp.get("voxel_size_mm", 1.0)),
+                       margin_mm=float(inp.get("margin_mm", 5.0)), margin_method=inp.get("margin_method", "distance"),
+                       body=inp.get("body", "hematoma"), standoff=float(inp.get("standoff_mm", 0.0)),
+                       aspiration_radius_mm=float(inp.get("aspiration_radius_mm", 2.0)), params=params)
+
+
+def tube_survey(request: PlanRequest, residual: LoadedVolume, tubes: list[str] | None = None,
+                body_grid: VoxelGrid | None = None) -> list[dict]:
+    """Reachable share of the residual for each tube of the set (no tour: reachability only)."""
+    from dataclasses import replace
+
+    out = []
+    for name in tubes or list(TUBES):
+        try:
+            prep = prepare(replace(request, robot=robot_by_name(name)), hematoma=residual, body_grid=body_grid)
+        except VCPPError as exc:
+            out.append({"tube": name, "reachable_fraction": 0.0, "reachable_voxels": 0, "note": str(exc)})
+            continue
+        out.append({"tube": name, "reachable_fraction": prep.reach.fraction, "reachable_voxels": prep.reach.reachable_voxels,
+                    "shrunk_voxels": prep.workspace.tips.voxels})
+    return sorted(out, key=lambda d: -d["reachable_voxels"])
+
+
+def replan(plan_doc: dict, post_path: str | os.PathLike, current_q: np.ndarray, segment: str | None = None,
+           label: int | None = None, post_to_pre_ras: np.ndarray | None = None,
+           body: str = "original+residual") -> ReplanResult:
+    """Plan the residual hematoma from ``current_q`` with the original frame and tube."""
+    if body not in ("original+residual", "residual"):
+        raise VCPPError(f"re-planning body volume must be 'original+residual' or 'residual', got {body!r}")
+    robot = Robot.from_dict(plan_doc["robot"])
+    q0 = np.asarray(current_q, float).reshape(-1)
+    if q0.shape != (3,) or not np.all(np.isfinite(q0)):
+        raise VCPPError(f"the current configuration must be three numbers beta1,beta2,alpha; got {current_q}")
+    if not robot.within_limits(q0):
+        raise VCPPError("the current configuration is outside the robot's joint limits: check --q or the journal")
+    residual, original = residual_on_plan_lattice(plan_doc, post_path, segment, label, post_to_pre_ras)
+    body_grid = None
+    notes = []
+    if body == "original+residual":
+        if original is None:
+            notes.append("the original hematoma file is not available: the tube is kept inside the residual")
+        else:
+            body_grid = residual.grid.with_mask(residual.grid.mask | original.mask)
+    res_ml = residual.grid.volume_ml
+    if residual.grid.voxels == 0:
+        return ReplanResult("nothing-left", "nothing left to plan: the post-operative segmentation is empty", 0.0,
+                            start_q=q0.tolist())
+    request = _request_from_plan(plan_doc, str(post_path), robot)
+    request.params = PlannerParams(**{**request.params.__dict__, "start_q": tuple(q0)})
+    try:
+        prep = prepare(request, hematoma=residual, body_grid=body_grid)
+    except VCPPError as exc:
+        if "leaves nothing" in str(exc):
+            return ReplanResult("nothing-left", f"nothing left to plan: the {res_ml:.2f} ml residual is thinner than the "
+                                f"{request.margin_mm:g} mm safety margin", res_ml, start_q=q0.tolist())
+        raise
+    result = plan_prepared(request, prep)
+    m0, m1 = plan_doc.get("metrics", {}), result.metrics
+    changes = {
+        "residual_ml": res_ml,
+        "original_hematoma_ml": m0.get("hematoma_ml"),
+        "reachable_fraction_of_residual": m1["reachable_fraction"],
+        "coverage_of_residual": m1["coverage"],
+        "swept_coverage_of_residual": m1["swept_coverage"],
+        "original_waypoints": len(plan_doc["waypoints"]),
+        "new_waypoints": m1["waypoints"],
+        "original_dist_r3_mm": m0.get("dist_r3"),
+        "new_dist_r3_mm": m1["dist_r3"],
+        "new_dist_q": m1["dist_q"],
+        "new_est_time_s": m1["est_time_s"],
+    }
+    out = ReplanResult("planned", f"re-planned {m1['visits']} voxels of the {res_ml:.2f} ml residual", res_ml, result,
+                       q0.tolist(), changes)
+    result.plan.notes.extend(notes)
+    result.warnings.extend(notes)
+    shrunk = prep.workspace.tips.voxels
+    if shrunk and prep.reach.reachable_voxels / shrunk < TUBE_SWITCH_BELOW:
+        out.other_tubes = tube_survey(request, residual, body_grid=body_grid)
+        best = out.other_tubes[0]
+        out.message += f"; the current tube reaches only {100 * prep.reach.reachable_voxels / shrunk:.0f} % of the residual's safe volume"
+        if best["reachable_voxels"] > prep.reach.reachable_voxels:
+            out.message += f": a second tube, {best['tube']}, would reach {best['reachable_voxels']} voxels"
+        else:
+            out.message += ": no other tube of the set reaches more from this entry"
+    return out
