@@ -472,7 +472,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--post", required=True, help="post-operative segmentation")
     p.add_argument("--plan", required=True, help="the original plan.json (entry frame, tube, parameters)")
     p.add_argument("--journal", help="execution journal: the robot is at its last reached waypoint")
-    p.add_argument("--q", type=_triple, help="the robot's configuration BETA1,BETA2,ALPHA (mm, mm, rad)")
+    p.add_argument("--q", type=_triple, help="the robot's configuration as --q=BETA1,BETA2,ALPHA (mm, mm, rad; write it with = since the values are negative)")
     p.add_argument("--transform", help="registration POST RAS -> PRE RAS")
     p.add_argument("--segment", help="segment of the post-op file")
     p.add_argument("--label", type=int)
