@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -364,6 +365,48 @@ def cmd_replan(args) -> int:
     return 0
 
 
+# ---------------------------------------------------------- study, tubes ---
+def cmd_study(args) -> int:
+    from .study import find_cases, parse_tubes, run_study, summarize
+
+    cases = find_cases(args.cases)
+    tubes = parse_tubes(args.radii)
+    planners = [p.strip() for p in args.planners.split(",") if p.strip()]
+    for p in planners:
+        if p not in ("vcpp", "layered"):
+            raise VCPPError(f"unknown planner '{p}': use vcpp and/or layered")
+    t0 = time.perf_counter()
+    rows = run_study(cases, args.out, args.entries, tubes, planners, args.seed, args.margin, args.voxel_size,
+                     args.workers, args.scheduler)
+    s = summarize(rows)
+    print(f"{len(rows)} runs in {time.perf_counter() - t0:.1f} s ({s['failed']} failed); results in {args.out}")
+    for t, (m, sd, n) in s["per_tube"].items():
+        print(f"  tube {t:<6} coverage {100 * m:5.1f} % +- {100 * sd:4.1f} % ({n} runs)")
+    for c, r in s["ratios"].items():
+        print(f"  {c:<10} distQ VCPP / layered {r:.3f}")
+    if s["pairs"]:
+        print(f"  VCPP has the smaller distQ in {s['wins']} of {s['pairs']} paired runs")
+    return 0
+
+
+def cmd_tubes(args) -> int:
+    from .pipeline import PlanRequest
+    from .study import parse_tubes, select_tube
+    from .checks import warm_up
+
+    entry, target = _trajectory(args)
+    warm_up()
+    req = PlanRequest(args.input, entry, target, segment=args.segment, label=args.label, voxel_size=args.voxel_size,
+                      margin_mm=args.margin)
+    rows, best = select_tube(req, parse_tubes(args.radii))
+    print(f"{'tube':<16}{'r mm':>6}{'reachable':>11}{'coverage':>10}{'distR3 mm':>11}{'waypoints':>11}")
+    for r in rows:
+        print(f"{r['tube']:<16}{r['r_mm']:6.2f}{100 * r['reachable_fraction']:10.1f}%{100 * r['coverage']:9.1f}%"
+              f"{r['dist_r3']:11.0f}{r['waypoints']:11d}")
+    print(f"recommended: {best['tube']} (largest coverage, then the shortest tip path)")
+    return 0
+
+
 # -------------------------------------------------------------- execute ----
 def cmd_execute(args) -> int:
     from .robot_link import PlanExecution, format_progress
@@ -480,6 +523,25 @@ def build_parser() -> argparse.ArgumentParser:
                    help="where the tube may be: the original hematoma plus the residual (default), or the residual only")
     p.add_argument("--out", required=True)
     p.set_defaults(func=cmd_replan)
+
+    p = sub.add_parser("study", help="batch simulation study: cases x entries x tubes x planners, with figures")
+    p.add_argument("cases", help="folder of hematoma files, or 'phantoms' for the seven shipped cases")
+    p.add_argument("--entries", type=int, default=10, help="random entry paths per case (default 10)")
+    p.add_argument("--radii", default="17,19,21,23", help="tubes: radii in mm, names, or FROM:TO:STEP (default 17,19,21,23)")
+    p.add_argument("--planners", default="vcpp,layered")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--margin", type=float, default=5.0)
+    p.add_argument("--voxel-size", type=float, default=1.0)
+    p.add_argument("--workers", type=int, help="local processes (default: all cores)")
+    p.add_argument("--scheduler", help="address of an existing Dask distributed scheduler (tcp://host:8786)")
+    p.add_argument("--out", required=True)
+    p.set_defaults(func=cmd_study)
+
+    p = sub.add_parser("tubes", help="compare the tubes of a set on one case and recommend one")
+    _add_input(p)
+    _add_robot(p, required=False)
+    p.add_argument("--radii", default="17,19,21,23,paper-physical", help="tubes: radii in mm, names, or FROM:TO:STEP")
+    p.set_defaults(func=cmd_tubes)
 
     p = sub.add_parser("execute", help="send a plan to the robot controller over OpenIGTLink and monitor it")
     p.add_argument("plan", help="plan.json")
