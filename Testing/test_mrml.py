@@ -1,0 +1,145 @@
+"""Issue 7: the module's MRML adapters against Slicer's own libraries (slicer-core)."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from conftest import PHANTOMS, rotation
+
+slicer = pytest.importorskip("slicer")
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "VCPPModule"))
+import vcpp_mrml as mm  # noqa: E402
+
+from vcpp.grid import VoxelGrid  # noqa: E402
+from vcpp.markups import read_control_points, read_trajectory  # noqa: E402
+from vcpp.volume_io import SegmentOut, load_hematoma, read_segmentation, write_segmentation  # noqa: E402
+
+
+@pytest.fixture(scope="module", autouse=True)
+def converters():
+    f = slicer.vtkSegmentationConverterFactory.GetInstance()
+    names = {f.GetConverterRules()[i].GetName() for i in range(len(f.GetConverterRules()))} if hasattr(f, "GetConverterRules") else set()
+    if not names:
+        f.RegisterConverterRule(slicer.vtkBinaryLabelmapToClosedSurfaceConversionRule())
+        f.RegisterConverterRule(slicer.vtkClosedSurfaceToBinaryLabelmapConversionRule())
+
+
+def load_with_slicer(scene, path):
+    node = slicer.vtkMRMLSegmentationNode()
+    scene.AddNode(node)
+    storage = slicer.vtkMRMLSegmentationStorageNode()
+    scene.AddNode(storage)
+    storage.SetFileName(str(path))
+    assert storage.ReadData(node)
+    return node
+
+
+def positions(mask, m):
+    return np.sort(VoxelGrid(mask, m).centers_ras(), axis=0)
+
+
+def test_our_seg_nrrd_through_slicers_storage_node_and_back(tmp_path):
+    rng = np.random.default_rng(2)
+    a = rng.random((18, 15, 7)) > 0.6
+    b = rng.random((18, 15, 7)) > 0.85
+    m = np.eye(4)
+    m[:3, :3] = rotation(0.3, -0.2, 0.4) @ np.diag([-1.0, 1.0, 1.0]) * np.array([0.5, 0.8, 2.5])  # left-handed
+    m[:3, 3] = [12, -30, 44]
+    path = tmp_path / "ours.seg.nrrd"
+    write_segmentation(path, m, [SegmentOut("Hematoma", a), SegmentOut("Vessel", b)], crop=True)
+    scene = slicer.vtkMRMLScene()
+    node = load_with_slicer(scene, path)
+    seg = node.GetSegmentation()
+    assert seg.GetNumberOfSegments() == 2
+    ours = read_segmentation(path)
+    for name, mask in (("Hematoma", a), ("Vessel", b)):
+        sid = seg.GetSegmentIdBySegmentName(name)
+        img = mm.segment_label_image(node, sid)
+        got = positions(img.data > 0, img.ijk_to_ras)
+        assert len(got) == mask.sum()
+        assert np.allclose(got, positions(mask, m), atol=1e-6)  # every voxel at the same RAS position
+        mine = ours.mask(ours.find(name))
+        assert np.allclose(got, positions(mine, ours.ijk_to_ras), atol=1e-6)
+    # Slicer writes it back; our reader finds the same voxels again
+    out = tmp_path / "slicer.seg.nrrd"
+    st = slicer.vtkMRMLSegmentationStorageNode()
+    scene.AddNode(st)
+    st.SetFileName(str(out))
+    assert st.WriteData(node)
+    again = read_segmentation(out)
+    assert np.allclose(positions(again.mask(again.find("Vessel")), again.ijk_to_ras), positions(b, m), atol=1e-6)
+
+
+def test_segment_to_hematoma_matches_the_file_reader(tmp_path):
+    scene = slicer.vtkMRMLScene()
+    node = load_with_slicer(scene, PHANTOMS / "case5.seg.nrrd")
+    sid = node.GetSegmentation().GetSegmentIdBySegmentName("Hematoma")
+    from_mrml = mm.segment_to_hematoma(node, sid)
+    from_file = load_hematoma(PHANTOMS / "case5.seg.nrrd")
+    assert from_mrml.grid.voxels == from_file.grid.voxels
+    assert np.allclose(from_mrml.grid.ijk_to_ras, from_file.grid.ijk_to_ras, atol=1e-6)
+    assert np.array_equal(from_mrml.grid.mask, from_file.grid.mask)
+
+
+def test_set_segment_round_trip_and_no_duplicates():
+    scene = slicer.vtkMRMLScene()
+    node = mm.get_or_add(scene, "vtkMRMLSegmentationNode", "Out")
+    mask = np.zeros((10, 12, 8), bool)
+    mask[2:6, 3:9, 1:4] = True
+    m = np.eye(4)
+    m[:3, :3] = rotation(0.1, 0.2, 0.3) * 1.0
+    m[:3, 3] = [5, 6, 7]
+    sid = mm.set_segment(node, "Planned coverage", mask, m, (0.2, 0.6, 0.9))
+    sid2 = mm.set_segment(node, "Planned coverage", mask, m, (0.2, 0.6, 0.9))
+    assert sid == sid2 and node.GetSegmentation().GetNumberOfSegments() == 1
+    img = mm.segment_label_image(node, sid)
+    assert np.allclose(positions(img.data > 0, img.ijk_to_ras), positions(mask, m), atol=1e-6)
+    assert mm.get_or_add(scene, "vtkMRMLSegmentationNode", "Out") is node
+
+
+def test_line_points_are_world_coordinates():
+    scene = slicer.vtkMRMLScene()
+    line = scene.AddNewNodeByClass("vtkMRMLMarkupsLineNode", "Trajectory")
+    line.AddControlPoint(10.0, 20.0, 30.0)
+    line.AddControlPoint(0.0, 0.0, 0.0)
+    e, t = mm.line_points(line)
+    assert np.allclose(e, [10, 20, 30]) and np.allclose(t, [0, 0, 0])
+    tr = scene.AddNewNodeByClass("vtkMRMLLinearTransformNode", "shift")
+    shift = np.eye(4)
+    shift[:3, 3] = [1, 2, 3]
+    tr.SetMatrixTransformToParent(mm._vtk_matrix(shift))
+    line.SetAndObserveTransformNodeID(tr.GetID())
+    e, t = mm.line_points(line)
+    assert np.allclose(e, [11, 22, 33]) and np.allclose(t, [1, 2, 3])
+
+
+def test_plan_shown_in_the_scene_and_curve_through_slicers_markups_storage(tmp_path):
+    from vcpp.pipeline import PlanRequest, run_plan
+
+    e, t = read_trajectory(PHANTOMS / "case7.trajectory.mrk.json")
+    res = run_plan(PlanRequest(str(PHANTOMS / "case7.seg.nrrd"), tuple(e), tuple(t)))
+    scene = slicer.vtkMRMLScene()
+    nodes = mm.show_plan(scene, res)
+    count = scene.GetNumberOfNodes()
+    nodes2 = mm.show_plan(scene, res, waypoint=10)
+    assert scene.GetNumberOfNodes() == count  # planning again reuses the nodes
+    assert all(nodes[k] is nodes2[k] for k in nodes)
+    curve = nodes["curve"]
+    assert curve.GetNumberOfControlPoints() == len(res.plan)
+    st = slicer.vtkMRMLMarkupsJsonStorageNode()
+    scene.AddNode(st)
+    st.SetFileName(str(tmp_path / "curve.mrk.json"))
+    assert st.WriteData(curve)
+    kind, pts = read_control_points(tmp_path / "curve.mrk.json")
+    assert kind == "Curve" and np.allclose(pts, res.plan.tip_ras, atol=1e-4)
+    seg = nodes["segmentation"].GetSegmentation()
+    sid = seg.GetSegmentIdBySegmentName("Planned coverage")
+    img = mm.segment_label_image(nodes["segmentation"], sid)
+    assert int(img.data.sum()) == res.metrics["visits"]
+    table = nodes["table"].GetTable()
+    assert table.GetNumberOfRows() >= 10
+    assert nodes["model"].GetPolyData().GetNumberOfPoints() > 100
