@@ -143,3 +143,70 @@ def test_plan_shown_in_the_scene_and_curve_through_slicers_markups_storage(tmp_p
     table = nodes["table"].GetTable()
     assert table.GetNumberOfRows() >= 10
     assert nodes["model"].GetPolyData().GetNumberOfPoints() > 100
+
+
+def test_headless_batch_script_plans_a_folder(tmp_path):
+    import shutil
+    import subprocess
+
+    cases = tmp_path / "cases"
+    cases.mkdir()
+    for n in (6, 7):
+        shutil.copy(PHANTOMS / f"case{n}.seg.nrrd", cases)
+        shutil.copy(PHANTOMS / f"case{n}.trajectory.mrk.json", cases)
+    script = Path(__file__).resolve().parents[1] / "Resources" / "Scripts" / "vcpp_batch.py"
+    r = subprocess.run([sys.executable, str(script), "--cases", str(cases), "--out", str(tmp_path / "out")],
+                       capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert "case6: coverage" in r.stdout and "case7: coverage" in r.stdout
+    assert (tmp_path / "out" / "case7" / "plan.json").exists()
+    (cases / "case7.trajectory.mrk.json").unlink()  # a broken case: reported, the rest goes on, status 1
+    r = subprocess.run([sys.executable, str(script), "--cases", str(cases), "--out", str(tmp_path / "out2")],
+                       capture_output=True, text=True, timeout=300)
+    assert r.returncode == 1 and "case7: FAILED" in r.stderr and "case6: coverage" in r.stdout
+
+
+def test_ui_file_has_every_widget_and_parameter_the_module_uses():
+    import ast
+    import re
+    import xml.etree.ElementTree as ET
+
+    root = Path(__file__).resolve().parents[1]
+    ui = ET.parse(root / "Resources" / "UI" / "VCPPModule.ui")
+    widgets = {w.get("name"): w.get("class") for w in ui.iter("widget")}
+    bound = {}
+    for w in ui.iter("widget"):
+        for prop in w.findall("property"):
+            if prop.get("name") == "SlicerParameterName":
+                bound[w.get("name")] = prop.find("string").text
+    source = (root / "VCPPModule" / "VCPPModule.py").read_text()
+    used = set(re.findall(r"self\.ui\.(\w+)", source))
+    assert used and used <= set(widgets), used - set(widgets)
+    tree = ast.parse(source)
+    cls = next(n for n in tree.body if isinstance(n, ast.ClassDef) and n.name == "VCPPParameterNode")
+    params = {n.target.id for n in cls.body if isinstance(n, ast.AnnAssign)}
+    assert set(bound.values()) <= params, set(bound.values()) - params
+    # every parameter is shown by some widget
+    assert params <= set(bound.values()), params - set(bound.values())
+    # the parameter names the module reads (p.<name>) exist
+    read = set(re.findall(r"\bp\.(\w+)", source))
+    assert read <= params, read - params
+    # CMake lists every Logic module
+    cmake = (root / "VCPPModule" / "CMakeLists.txt").read_text()
+    for f in (root / "Logic" / "vcpp").glob("*.py"):
+        assert f"vcpp/{f.name}" in cmake, f.name
+
+
+def test_sources_parse_as_python_3_9_for_slicer_5_8():
+    """Slicer 5.8 ships Python 3.9: no newer syntax anywhere in what the extension installs."""
+    import ast
+
+    root = Path(__file__).resolve().parents[1]
+    files = list((root / "Logic" / "vcpp").glob("*.py")) + list((root / "VCPPModule").glob("*.py")) + \
+        [root / "Resources" / "Scripts" / "vcpp_batch.py"]
+    for f in files:
+        src = f.read_text()
+        ast.parse(src, filename=str(f), feature_version=(3, 9))
+        # PEP 604 unions are fine in annotations only when annotations are not evaluated
+        if " | " in src and f.name != "VCPPModule.py":
+            assert "from __future__ import annotations" in src, f.name
