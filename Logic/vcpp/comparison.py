@@ -26,7 +26,7 @@ import numpy as np
 
 from .atomic import write_json, write_text, write_with
 from .errors import VCPPError
-from .grid import VoxelGrid, covering_grid
+from .grid import VoxelGrid, covering_grid, embed
 from .volume_io import SegmentOut, load_hematoma, read_structure, structure_bounds_ras, structure_onto, write_segmentation
 
 COLORS = {
@@ -185,15 +185,13 @@ def compare(pre_path: str | os.PathLike, post_path: str | os.PathLike, plan_doc:
                         (plan_doc.get("inputs", {}).get("component") or "largest"))
     if plan_doc is not None:
         _plan_grid_check(plan_doc, pre.grid)
-    kind, data, post_ml = read_structure(post_path, post_segment, post_label)
+    st = read_structure(post_path, post_segment, post_label)
+    kind, data, post_ml = st.kind, st.data, st.source_ml
     t = np.eye(4) if post_to_pre_ras is None else np.asarray(post_to_pre_ras, float)
     corners = structure_bounds_ras(kind, data)
     corners_pre = corners @ t[:3, :3].T + t[:3, 3] if len(corners) else corners
     grid = covering_grid(pre.grid, corners_pre)
-    offset = np.rint(grid.ras_to_ijk_points(pre.grid.ijk_to_ras[:3, 3])).astype(int)
-    pre_mask = np.zeros(grid.shape, bool)
-    s = pre.grid.shape
-    pre_mask[offset[0]:offset[0] + s[0], offset[1]:offset[1] + s[1], offset[2]:offset[2] + s[2]] = pre.grid.mask
+    pre_mask = embed(pre.grid, grid)
     post_mask = structure_onto(kind, data, grid, np.linalg.inv(t))
     planned = None
     coverage = None

@@ -273,6 +273,17 @@ def covering_grid(reference: VoxelGrid, extra_ras: np.ndarray, pad: int = 1) -> 
     return VoxelGrid(np.zeros(tuple(hi - lo + 1), dtype=bool), m)
 
 
+def embed(small: VoxelGrid, big: VoxelGrid) -> np.ndarray:
+    """``small``'s mask placed into ``big``'s grid (the same lattice, ``big`` covering ``small``)."""
+    off = np.rint(big.ras_to_ijk_points(small.ijk_to_ras[:3, 3])).astype(int)
+    end = off + np.array(small.shape)
+    if np.any(off < 0) or np.any(end > np.array(big.shape)):
+        raise VCPPError("internal: the grid to embed is not inside the covering grid")
+    out = np.zeros(big.shape, dtype=bool)
+    out[off[0]:end[0], off[1]:end[1], off[2]:end[2]] = small.mask
+    return out
+
+
 def select_component(grid: VoxelGrid, component: str | int = "largest") -> tuple[VoxelGrid, list[str]]:
     """Keep one connected piece of the mask; return it and warnings for what was dropped.
 

@@ -24,7 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from .errors import VCPPError
-from .grid import VoxelGrid, covering_grid
+from .grid import VoxelGrid, covering_grid, embed
 from .pipeline import PlanRequest, PlanResult, plan_prepared, prepare
 from .planner import PlannerParams
 from .robot import TUBES, Robot, robot_by_name
@@ -68,7 +68,8 @@ def residual_on_plan_lattice(plan_doc: dict, post_path: str | os.PathLike, segme
     g = plan_doc.get("grid")
     if not g:
         raise VCPPError("the plan file has no planning grid: re-plan needs a plan written by VCPP 0.1 or later")
-    kind, data, source_ml = read_structure(post_path, segment, label)
+    st = read_structure(post_path, segment, label)
+    kind, data, source_ml = st.kind, st.data, st.source_ml
     t = np.eye(4) if post_to_pre_ras is None else np.asarray(post_to_pre_ras, float)
     ref = VoxelGrid(np.zeros(tuple(g["shape"]), bool), np.array(g["ijk_to_ras"], float))
     corners = structure_bounds_ras(kind, data)
@@ -82,10 +83,7 @@ def residual_on_plan_lattice(plan_doc: dict, post_path: str | os.PathLike, segme
         pre = load_hematoma(inp["input"], inp.get("segment"), inp.get("label"), float(inp.get("voxel_size_mm", 1.0)),
                             inp.get("component") or "largest")
         if pre.grid.shape == ref.shape and np.allclose(pre.grid.ijk_to_ras, ref.ijk_to_ras, atol=1e-6):
-            off = np.rint(grid.ras_to_ijk_points(ref.ijk_to_ras[:3, 3])).astype(int)
-            om = np.zeros(grid.shape, bool)
-            om[off[0]:off[0] + ref.shape[0], off[1]:off[1] + ref.shape[1], off[2]:off[2] + ref.shape[2]] = pre.grid.mask
-            original = grid.with_mask(om)
+            original = grid.with_mask(embed(pre.grid, grid))
     return LoadedVolume(grid.with_mask(mask), source_ml, {"file": str(post_path), "segment": segment}, []), original
 
 

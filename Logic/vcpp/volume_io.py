@@ -349,58 +349,46 @@ def load_hematoma(
     ``component`` chooses among disconnected pieces (default the largest,
     with a warning naming what was left out).
     """
+    st = read_structure(path, segment, label, mesh_space)
+    if st.kind == "labelmap" and not st.data.data.any():
+        what = f"segment '{st.source['segment']}'" if "segment" in st.source else "the labelmap"
+        raise VCPPError(f"{what} in {path} is empty: paint it in Slicer or choose another segment")
+    if st.kind == "mesh":
+        grid = voxelize_mesh(*st.data, voxel_size)
+    else:
+        grid = resample_isotropic(st.data, 1, voxel_size)
+    if grid.voxels == 0:
+        raise VCPPError(f"{path}: the structure is smaller than one {voxel_size} mm voxel; use a smaller --voxel-size")
+    grid, warnings = select_component(grid, component)
+    return LoadedVolume(grid, st.source_ml, st.source, warnings)
+
+
+@dataclass
+class Structure:
+    """A structure as read, before any resampling: ``kind`` "labelmap" (``data`` a 0/1
+    LabelImage) or "mesh" (``data`` = (vertices_ras, faces)), its volume and where it came from."""
+
+    kind: str
+    data: object
+    source_ml: float
+    source: dict
+
+
+def read_structure(path: str | os.PathLike, segment: str | None = None, label: int | None = None,
+                   mesh_space: str = "auto") -> Structure:
+    """Read a hematoma (or any structure) from any supported file, without resampling it."""
     p = _require_file(path)
     suffix = _suffix(p)
     source: dict = {"file": str(p), "format": suffix}
     if suffix in MESH_SUFFIXES:
         verts, faces = read_mesh(p, mesh_space)
-        grid = voxelize_mesh(verts, faces, voxel_size)
-        source_ml = mesh_volume_ml(verts, faces)
-    elif suffix in (".seg.nrrd", ".nrrd", ".nhdr"):
+        return Structure("mesh", (verts, faces), mesh_volume_ml(verts, faces), source)
+    if suffix in (".seg.nrrd", ".nrrd", ".nhdr"):
         seg = read_segmentation(p)
         info = seg.find(segment, label)
         mask = seg.mask(info)
-        if not mask.any():
-            raise VCPPError(f"segment '{info.name}' in {p} is empty: paint it in Slicer or choose another segment")
-        image = LabelImage(mask.astype(np.uint8), seg.ijk_to_ras)
-        source_ml = float(mask.sum() * abs(np.linalg.det(seg.ijk_to_ras[:3, :3])) / 1000)
-        grid = resample_isotropic(image, 1, voxel_size)
-        source.update(segment=info.name, segment_id=info.id, label=info.label_value)
-    elif suffix in (".nii", ".nii.gz"):
-        image = read_nifti(p)
-        values = [int(v) for v in np.unique(image.data) if v != 0]
-        if label is None:
-            if len(values) != 1:
-                raise VCPPError(f"{p} holds labels {values or 'none'}: choose the hematoma with --label N")
-            label = values[0]
-        elif label not in values:
-            raise VCPPError(f"label {label} is not in {p}; it holds labels {values or 'none'}")
-        source_ml = float(np.count_nonzero(image.data == label) * abs(np.linalg.det(image.ijk_to_ras[:3, :3])) / 1000)
-        grid = resample_isotropic(image, label, voxel_size)
-        source.update(label=label)
-    else:
-        raise VCPPError(
-            f"{p}: unknown file type '{suffix}'; give one of {', '.join(LABELMAP_SUFFIXES + MESH_SUFFIXES)}"
-        )
-    if grid.voxels == 0:
-        raise VCPPError(f"{p}: the structure is smaller than one {voxel_size} mm voxel; use a smaller --voxel-size")
-    grid, warnings = select_component(grid, component)
-    return LoadedVolume(grid, source_ml, source, warnings)
-
-
-def read_structure(path: str | os.PathLike, segment: str | None = None, label: int | None = None,
-                   mesh_space: str = "auto"):
-    """A structure as read, before any resampling: ``("labelmap", LabelImage (0/1), source_ml)`` or
-    ``("mesh", (vertices_ras, faces), source_ml)``."""
-    p = _require_file(path)
-    suffix = _suffix(p)
-    if suffix in MESH_SUFFIXES:
-        verts, faces = read_mesh(p, mesh_space)
-        return "mesh", (verts, faces), mesh_volume_ml(verts, faces)
-    if suffix in (".seg.nrrd", ".nrrd", ".nhdr"):
-        seg = read_segmentation(p)
-        mask = seg.mask(seg.find(segment, label))
         m = seg.ijk_to_ras
+        source.update(segment=info.name, segment_id=info.id, label=info.label_value)
     elif suffix in (".nii", ".nii.gz"):
         image = read_nifti(p)
         values = [int(v) for v in np.unique(image.data) if v != 0]
@@ -408,11 +396,15 @@ def read_structure(path: str | os.PathLike, segment: str | None = None, label: i
             if len(values) != 1:
                 raise VCPPError(f"{p} holds labels {values or 'none'}: choose the structure with --label N")
             label = values[0]
+        elif label not in values:
+            raise VCPPError(f"label {label} is not in {p}; it holds labels {values or 'none'}")
         mask = image.data == label
         m = image.ijk_to_ras
+        source.update(label=label)
     else:
         raise VCPPError(f"{p}: unknown file type '{suffix}'; give one of {', '.join(LABELMAP_SUFFIXES + MESH_SUFFIXES)}")
-    return "labelmap", LabelImage(mask.astype(np.uint8), m), float(mask.sum() * abs(np.linalg.det(m[:3, :3])) / 1000)
+    ml = float(mask.sum() * abs(np.linalg.det(m[:3, :3])) / 1000)
+    return Structure("labelmap", LabelImage(mask.astype(np.uint8), m), ml, source)
 
 
 def structure_bounds_ras(kind: str, data) -> np.ndarray:
