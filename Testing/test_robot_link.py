@@ -217,3 +217,14 @@ def test_emergency_latches_until_start_up(controller):
     assert phase(3, "START_UP").code == 1
     assert phase(4, "MOVE_TO_TARGET").code == 1
     conn.close()
+
+
+def test_header_version_2_when_asked_and_the_controller_answers_in_kind(plan_file, controller):
+    ctl = controller("--time-scale", "0")
+    ex = PlanExecution(plan_file, port=ctl.port, header_version=2)
+    assert ex.run().outcome == "done"
+    conn = Connection.connect("127.0.0.1", ctl.port, version=2)
+    conn.send(StringMessage(device_name="CMD_1", string="START_UP", metadata={"client": "test"}))
+    ackm = conn.recv(2.0)
+    assert ackm.device_name == "ACK_1" and ackm.header_version == 2
+    conn.close()

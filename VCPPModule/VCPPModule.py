@@ -268,18 +268,14 @@ class VCPPModuleLogic(ScriptedLoadableModuleLogic):
         return result
 
     def surveyTubes(self, p, segment_id):
-        from dataclasses import replace
+        """Reachability, coverage and tip path per tube of the set (vcpp.study.select_tube)."""
+        from vcpp.robot import SIMULATION_SET
+        from vcpp.study import select_tube
 
-        from vcpp.pipeline import plan_prepared, prepare
-        from vcpp.robot import SIMULATION_SET, robot_by_name
-
-        hem = self._hematoma(p, segment_id)
-        rows = []
-        for name in list(SIMULATION_SET) + ["paper-physical"]:
-            req = replace(self._request(p), robot=robot_by_name(name))
-            m = plan_prepared(req, prepare(req, hematoma=hem)).metrics
-            rows.append({"tube": name, "reachable_fraction": m["reachable_fraction"], "coverage": m["coverage"],
-                         "dist_r3": m["dist_r3"]})
+        rows, best = select_tube(self._request(p), list(SIMULATION_SET) + ["paper-physical"],
+                                 hematoma=self._hematoma(p, segment_id))
+        for r in rows:
+            r["recommended"] = r["tube"] == best["tube"]
         return rows
 
     def showTubeAt(self, index: int) -> None:

@@ -419,7 +419,7 @@ def cmd_execute(args) -> int:
             print(f"\r{ev.kind}: {ev.message}" + " " * 20, file=sys.stderr, flush=True)
 
     ex = PlanExecution(args.plan, args.host, args.port, journal=args.journal, resume=args.resume, window=args.window,
-                       connect_timeout=args.timeout, callback=show)
+                       connect_timeout=args.timeout, callback=show, header_version=2 if args.igtl_v2 else 1)
     ex.start()
     try:
         while ex.wait(0.2) is None:
@@ -553,6 +553,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--resume", action="store_true", help="continue the execution recorded in --journal")
     p.add_argument("--emergency", action="store_true", help="Ctrl-C sends EMERGENCY (latched) instead of STOP")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.add_argument("--igtl-v2", action="store_true", help="send OpenIGTLink header version 2 (default 1, or 2 once the peer does)")
     p.set_defaults(func=cmd_execute)
 
     p = sub.add_parser("controller", help="run the simulated actuator controller (an OpenIGTLink server)")

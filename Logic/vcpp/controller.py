@@ -146,7 +146,7 @@ class SimulatedController:
     # ------------------------------------------------------------ sending --
     def send(self, conn: Connection, msg) -> None:
         self.sent += 1
-        data = encode(msg)
+        data = encode(msg, conn.version)
         if self.faults.corrupt_sent and self.sent == self.faults.corrupt_sent and not self._corrupted:
             data = bytearray(data)
             data[-1] ^= 0xFF  # the body changes, the CRC does not match

@@ -124,7 +124,8 @@ class PlanExecution:
     def __init__(self, plan_path: str | os.PathLike, host: str = "127.0.0.1", port: int = 18944,
                  journal: str | os.PathLike | None = None, resume: bool = False, window: int = 8,
                  connect_timeout: float = 5.0, silence_s: float = 1.5, keepalive_s: float = 0.4,
-                 reconnect_for_s: float = 30.0, callback: Callable[[Progress], None] | None = None):
+                 reconnect_for_s: float = 30.0, callback: Callable[[Progress], None] | None = None,
+                 header_version: int = 1):
         self.doc = load_plan(plan_path)
         self.robot = validate_plan(self.doc)
         self.plan_path = str(plan_path)
@@ -141,6 +142,9 @@ class PlanExecution:
         self.keepalive_s = keepalive_s
         self.reconnect_for_s = reconnect_for_s
         self.callback = callback
+        if header_version not in (1, 2):
+            raise VCPPError(f"OpenIGTLink header version must be 1 or 2, got {header_version}")
+        self.header_version = header_version
         self.events: "queue.Queue[Progress]" = queue.Queue()
         self.journal = Journal(journal) if journal else None
         self.last = -1
@@ -204,7 +208,7 @@ class PlanExecution:
                     outcome = "stopped"
                     break
                 try:
-                    conn = Connection.connect(self.host, self.port, self.connect_timeout)
+                    conn = Connection.connect(self.host, self.port, self.connect_timeout, self.header_version)
                 except OSError as exc:
                     lost_since = lost_since or time.monotonic()
                     if time.monotonic() - lost_since > self.reconnect_for_s:

@@ -40,11 +40,16 @@ class ConnectionLost(Exception):
 
 
 class Connection:
-    """A TCP socket that sends and receives OpenIGTLink messages."""
+    """A TCP socket that sends and receives OpenIGTLink messages.
 
-    def __init__(self, sock: socket.socket, version: int = 1):
+    Messages go out with header version 1 unless the user asks for 2 (``version``)
+    or the peer speaks 2 (``follow_peer``: from its first version-2 message on).
+    """
+
+    def __init__(self, sock: socket.socket, version: int = 1, follow_peer: bool = True):
         self.sock = sock
         self.version = version
+        self.follow_peer = follow_peer
         self.reader = MessageReader()
         self._pending: list[Message] = []
         self.errors: list[ProtocolError] = []
@@ -59,7 +64,7 @@ class Connection:
 
     def send(self, msg: Message) -> None:
         try:
-            self.sock.sendall(encode(msg, self.version if msg.header_version == 1 else msg.header_version))
+            self.sock.sendall(encode(msg, max(self.version, msg.header_version)))
         except OSError as exc:
             raise ConnectionLost(f"send failed: {exc}") from None
 
@@ -92,6 +97,8 @@ class Connection:
                 raise ConnectionLost("the peer closed the connection")
             self.last_received = time.monotonic()
             msgs, errs = self.reader.feed_all(data)
+            if self.follow_peer and any(m.header_version >= 2 for m in msgs):
+                self.version = 2
             self._pending.extend(msgs)
             for e in errs:
                 self.errors.append(e)

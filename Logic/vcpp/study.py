@@ -362,15 +362,16 @@ def _figures(s: dict, out: Path) -> None:
 
 
 # -------------------------------------------------------- tube selection ---
-def select_tube(request, tubes: Iterable[str]) -> tuple[list[dict], dict]:
+def select_tube(request, tubes: Iterable[str], hematoma=None) -> tuple[list[dict], dict]:
     """For each tube: reachable fraction, planned coverage, path length; the recommendation is
-    the largest coverage, then the shortest tip path."""
+    the largest coverage, then the shortest tip path. ``hematoma`` (a LoadedVolume) saves
+    reading the request's input (the Slicer module passes the segment it converted)."""
     from dataclasses import replace
 
     from .pipeline import plan_prepared, prepare
 
     rows = []
-    loaded = None
+    loaded = hematoma
     for t in tubes:
         req = replace(request, robot=tube_robot(t))
         prep = prepare(req, hematoma=loaded)
