@@ -216,6 +216,9 @@ def plan(ws: Workspace, reach: Reachability, params: PlannerParams = PlannerPara
     if final is not None and len(order) > 1:
         kinds[-1] = "final"
     out = _assemble(ws, params, visits_q, tips, voxels, kinds)
+    if start_q is not None and not ws.valid(start_q[None])[0]:
+        out.notes.append("the start configuration is not inside the allowed volume: the plan begins by "
+                         "sheathing the inner tube; check the first move before executing it")
     out.shell_width_mm = width
     out.tour_s = time.perf_counter() - t0
     return out
