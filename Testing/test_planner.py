@@ -217,10 +217,20 @@ def test_plan_files(tmp_path, case6):
     kind, pts = read_control_points(files["curve"])
     assert kind == "Curve" and np.allclose(pts, res.plan.tip_ras)
     # segments on the planning grid, at the visited voxels' positions
-    seg = read_segmentation(files["segments"])
+    seg = read_segmentation(files["segments_planning_grid"])
     cov = seg.mask(seg.find("Planned coverage"))
     assert cov.sum() == res.metrics["visits"]
     assert np.allclose(seg.ijk_to_ras, prep.workspace.hematoma.ijk_to_ras)
+    # and on the input's own lattice: same axes and spacing as the CT labelmap, voxel centres on its grid
+    src = read_segmentation(req.input)
+    back = read_segmentation(files["segments"])
+    assert np.allclose(back.ijk_to_ras[:3, :3], src.ijk_to_ras[:3, :3])
+    offset = np.linalg.solve(src.ijk_to_ras[:3, :3], back.ijk_to_ras[:3, 3] - src.ijk_to_ras[:3, 3])
+    assert np.allclose(offset, np.rint(offset), atol=1e-6)
+    hem_ml = back.mask(back.find("Hematoma")).sum() * abs(np.linalg.det(back.ijk_to_ras[:3, :3])) / 1000
+    assert hem_ml == pytest.approx(prep.loaded.source_volume_ml, rel=0.02)
+    cov_ml = back.mask(back.find("Planned coverage")).sum() * abs(np.linalg.det(back.ijk_to_ras[:3, :3])) / 1000
+    assert cov_ml == pytest.approx(res.metrics["visits"] / 1000, rel=0.05)
     lines = files["csv"].read_text().splitlines()
     assert len(lines) == len(res.plan) + 1 and lines[0].startswith("index,kind,beta1_mm")
     from vtkmodules.vtkIOXML import vtkXMLPolyDataReader

@@ -87,7 +87,8 @@ def segment_to_hematoma(segmentation_node, segment_id: str, voxel_size: float = 
     source_ml = float(image.data.sum() * abs(np.linalg.det(image.ijk_to_ras[:3, :3])) / 1000)
     grid, warnings = select_component(resample_isotropic(image, 1, voxel_size), component)
     name = segmentation_node.GetSegmentation().GetSegment(segment_id).GetName()
-    return LoadedVolume(grid, source_ml, {"node": segmentation_node.GetName(), "segment": name}, warnings)
+    return LoadedVolume(grid, source_ml, {"node": segmentation_node.GetName(), "segment": name}, warnings,
+                        (image.ijk_to_ras, tuple(image.data.shape)))
 
 
 def line_points(line_node) -> tuple[np.ndarray, np.ndarray]:

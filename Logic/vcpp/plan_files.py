@@ -83,7 +83,10 @@ def waypoints_csv(result: PlanResult) -> str:
 
 
 def coverage_segments(result: PlanResult) -> list[SegmentOut]:
-    """Hematoma, shrunk hematoma, planned (visited) and swept coverage, on the planning grid."""
+    """Hematoma, shrunk hematoma, planned (visited) and swept coverage, on the planning grid.
+
+    ``write_outputs`` writes them on the planning grid (exact voxels) and, resampled, on the
+    input labelmap's own grid (``coverage.seg.nrrd``: the same geometry as the input)."""
     ws = result.prepared.workspace
     pts = transform_points(ws.robot_to_ras, tip_path(ws, result.plan.q, ws.hematoma.voxel_size / 2)) if len(result.plan) else np.zeros((0, 3))
     swept = swept_mask(ws, pts, result.request.aspiration_radius_mm) if len(pts) else np.zeros(ws.hematoma.shape, bool)
@@ -93,6 +96,37 @@ def coverage_segments(result: PlanResult) -> list[SegmentOut]:
         SegmentOut("Planned coverage", visited_mask(result), (0.20, 0.60, 0.95)),
         SegmentOut("Swept coverage", swept, (0.30, 0.85, 0.40)),
     ]
+
+
+def source_subgrid(result: PlanResult) -> tuple[np.ndarray, tuple[int, int, int]] | None:
+    """The part of the input labelmap's grid that covers the planning grid (IJK->RAS, shape), or None."""
+    geom = result.prepared.loaded.source_geometry
+    if geom is None:
+        return None
+    m, shape = geom
+    corners = result.prepared.workspace.hematoma.bounds_ras()
+    import itertools
+
+    pts = np.array(list(itertools.product(*zip(corners[0], corners[1]))))
+    ijk = pts @ np.linalg.inv(m)[:3, :3].T + np.linalg.inv(m)[:3, 3]
+    lo = np.clip(np.floor(ijk.min(axis=0)).astype(int) - 1, 0, np.array(shape) - 1)
+    hi = np.clip(np.ceil(ijk.max(axis=0)).astype(int) + 1, 0, np.array(shape) - 1)
+    sub = np.array(m, float, copy=True)
+    sub[:3, 3] = m[:3, :3] @ lo + m[:3, 3]
+    return sub, tuple(int(v) for v in hi - lo + 1)
+
+
+def on_source_grid(result: PlanResult, segments: list[SegmentOut]) -> tuple[np.ndarray, list[SegmentOut]] | None:
+    """The segments resampled onto the input labelmap's own lattice (same geometry as the input)."""
+    from .grid import LabelImage, sample_onto
+
+    sub = source_subgrid(result)
+    if sub is None:
+        return None
+    m, shape = sub
+    plan_m = result.prepared.workspace.hematoma.ijk_to_ras
+    return m, [SegmentOut(s.name, sample_onto(LabelImage(s.mask.astype(np.uint8), plan_m), 1, m, shape), s.color)
+               for s in segments]
 
 
 def tube_polydata_points(robot: Robot, robot_to_ras: np.ndarray, q: np.ndarray, step: float = 0.5) -> np.ndarray:
@@ -148,13 +182,20 @@ def write_outputs(result: PlanResult, out_dir: str | os.PathLike, tube_at: list[
         "plan": out / f"{prefix}plan.json",
         "curve": out / f"{prefix}path.mrk.json",
         "segments": out / f"{prefix}coverage.seg.nrrd",
+        "segments_planning_grid": out / f"{prefix}coverage_planning_grid.seg.nrrd",
         "csv": out / f"{prefix}waypoints.csv",
         "vtp": out / f"{prefix}path.vtp",
     }
     write_json(files["plan"], plan_document(result))
     labels = [f"{k}-{i}" for i, k in enumerate(p.kind)]
     write_markups(files["curve"], "Curve", p.tip_ras if len(p) else np.zeros((0, 3)), labels, "VCPP path")
-    write_segmentation(files["segments"], ws.hematoma.ijk_to_ras, coverage_segments(result))
+    segments = coverage_segments(result)
+    write_segmentation(files["segments_planning_grid"], ws.hematoma.ijk_to_ras, segments)
+    back = on_source_grid(result, segments)
+    if back is None:  # a mesh input has no grid of its own
+        write_segmentation(files["segments"], ws.hematoma.ijk_to_ras, segments)
+    else:
+        write_segmentation(files["segments"], back[0], back[1])
     write_text(files["csv"], waypoints_csv(result))
     lines, names = [], []
     if len(p):

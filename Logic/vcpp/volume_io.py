@@ -84,6 +84,8 @@ class LoadedVolume:
     source_volume_ml: float
     source: dict
     warnings: list[str] = field(default_factory=list)
+    #: IJK->RAS and shape of the input labelmap's grid (None for meshes): outputs go back onto it
+    source_geometry: tuple[np.ndarray, tuple[int, int, int]] | None = None
 
 
 def _suffix(path: Path) -> str:
@@ -360,7 +362,8 @@ def load_hematoma(
     if grid.voxels == 0:
         raise VCPPError(f"{path}: the structure is smaller than one {voxel_size} mm voxel; use a smaller --voxel-size")
     grid, warnings = select_component(grid, component)
-    return LoadedVolume(grid, st.source_ml, st.source, warnings)
+    geometry = (st.data.ijk_to_ras, tuple(st.data.data.shape)) if st.kind == "labelmap" else None
+    return LoadedVolume(grid, st.source_ml, st.source, warnings, geometry)
 
 
 @dataclass
