@@ -26,10 +26,14 @@ def _config_inside(b1, b2, alpha, Ls1, Ls2, Lc, kappa, M, mask, samples, step, z
     n = min(samples, int(np.ceil(l2 / step)) + 1)
     if n < 2:
         n = 2
+    # the bend angle kappa*s advances by a fixed step: rotate (cos, sin) instead of calling them
+    dc, ds = np.cos(kappa * l2 / (n - 1)), np.sin(kappa * l2 / (n - 1))
+    c, sn = 1.0, 0.0
     for j in range(n):
-        s = l2 * j / (n - 1)
-        d = (1.0 - np.cos(kappa * s)) / kappa
-        x, y, z = sa * d, -ca * d, l1 + np.sin(kappa * s) / kappa
+        if j:
+            c, sn = c * dc - sn * ds, sn * dc + c * ds
+        d = (1.0 - c) / kappa
+        x, y, z = sa * d, -ca * d, l1 + sn / kappa
         i0 = int(np.rint(M[0, 0] * x + M[0, 1] * y + M[0, 2] * z + M[0, 3]))
         i1 = int(np.rint(M[1, 0] * x + M[1, 1] * y + M[1, 2] * z + M[1, 3]))
         i2 = int(np.rint(M[2, 0] * x + M[2, 1] * y + M[2, 2] * z + M[2, 3]))

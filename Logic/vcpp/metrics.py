@@ -25,8 +25,9 @@ from .planner import Plan
 from .checks import path_length
 from .reachability import Reachability, Workspace, motion_instants
 
-#: Bound on the tip displacement between samples of the tip path (mm).
-TIP_STEP_MM = 0.05
+#: Bound on the tip displacement between samples of the tip path (mm); chords this short
+#: underestimate arcs of the 17 mm tube by < 1e-5 (a test checks convergence).
+TIP_STEP_MM = 0.2
 #: Clinical residual target (ml): MISTIE III and ENRICH aimed at <= 15 ml left.
 RESIDUAL_TARGET_ML = 15.0
 
@@ -89,7 +90,7 @@ def compute_metrics(ws: Workspace, reach: Reachability, plan: Plan, aspiration_r
     q = plan.q
     robot = ws.robot
     visits = np.nonzero(plan.visit_mask)[0] if len(plan) else []
-    visited_voxels = {tuple(v) for v in plan.voxel[visits]} if len(visits) else set()
+    visited_voxels = np.unique(np.ravel_multi_index(plan.voxel[visits].T, ws.hematoma.shape)) if len(visits) else []
     n_h = ws.hematoma.voxels
     n_t = ws.tips.voxels
     if len(q) >= 2:

@@ -246,7 +246,8 @@ def _assemble(ws: Workspace, params: PlannerParams, qv: np.ndarray, tips: np.nda
         jump = np.linalg.norm(np.diff(tips, axis=0), axis=1) > params.jump_mm
         direct = np.nonzero(~jump)[0]
         ok[jump] = False
-        ok[direct] = ws.motions_valid(qv[direct], qv[direct + 1])
+        valid = ws.valid(qv)  # each waypoint once, not once per move end
+        ok[direct] = ws.motions_valid(qv[direct], qv[direct + 1], valid[direct] & valid[direct + 1])
     bad = np.nonzero(~ok)[0]
     va, vb = via_configurations(ws, qv[bad], qv[bad + 1])
     two = ~np.all(np.isclose(va, vb, atol=1e-9), axis=1)

@@ -230,13 +230,16 @@ class Workspace:
         return motion_instants(self.robot, q_from, q_to, self.step)
         return np.ceil(bound / self.step).astype(np.int64) + 1
 
-    def motions_valid(self, q_from: np.ndarray, q_to: np.ndarray) -> np.ndarray:
-        """Whether each synchronous move ``q_from[i] -> q_to[i]`` keeps the robot valid at every sampled instant."""
+    def motions_valid(self, q_from: np.ndarray, q_to: np.ndarray, ends_valid: np.ndarray | None = None) -> np.ndarray:
+        """Whether each synchronous move ``q_from[i] -> q_to[i]`` keeps the robot valid at every sampled instant.
+
+        ``ends_valid`` (optional) is what :meth:`valid` says of both ends, when the caller knows it already.
+        """
         q_from = np.ascontiguousarray(np.atleast_2d(np.asarray(q_from, float)))
         q_to = np.ascontiguousarray(np.atleast_2d(np.asarray(q_to, float)))
         if len(q_from) == 0:
             return np.zeros(0, dtype=bool)
-        ends = self.valid(q_from) & self.valid(q_to)
+        ends = self.valid(q_from) & self.valid(q_to) if ends_valid is None else np.asarray(ends_valid, bool)
         counts = self.motion_instants(q_from, q_to)
         dalpha = np.ascontiguousarray(self.robot.angle_difference(q_from[:, 2], q_to[:, 2]))
         r = self.robot
