@@ -298,3 +298,60 @@ def test_writes_are_atomic_and_leave_nothing_on_failure(tmp_path):
     with pytest.raises(VCPPError):
         write_segmentation(target, m, [SegmentOut("a", np.ones((3, 3, 3), bool)), SegmentOut("b", np.ones((2, 2, 2), bool))])
     assert list(tmp_path.iterdir()) == []
+
+
+def test_detached_header_nrrd(tmp_path):
+    import nrrd
+
+    center = np.array([0.0, 5.0, -3.0])
+    data, m = labelmap_of(sphere(center, 14.0), (0.7, 0.7, 2.0), OBLIQUE, center, 20)
+    lps = np.diag([-1.0, -1.0, 1.0, 1.0]) @ m
+    nrrd.write(str(tmp_path / "s.nhdr"), data, {"space": "left-posterior-superior", "space directions": lps[:3, :3].T,
+                                                "space origin": lps[:3, 3]}, detached_header=True, index_order="F")
+    lv = load_hematoma(tmp_path / "s.nhdr", label=1)
+    assert abs(lv.grid.volume_ml / lv.source_volume_ml - 1) < 0.02
+    assert np.linalg.norm(lv.grid.centroid_ras() - center) < 0.5
+
+
+@pytest.mark.parametrize("fmt", ["ply", "obj", "vtp", "vtk"])
+def test_mesh_formats(tmp_path, fmt):
+    import trimesh
+
+    mesh = trimesh.creation.icosphere(subdivisions=4, radius=15.0)
+    mesh.apply_translation([10.0, 20.0, 30.0])
+    path = tmp_path / f"m.{fmt}"
+    if fmt in ("ply", "obj"):
+        mesh.export(str(path))
+    else:
+        from vtkmodules.util.numpy_support import numpy_to_vtk, numpy_to_vtkIdTypeArray
+        from vtkmodules.vtkCommonCore import vtkPoints
+        from vtkmodules.vtkCommonDataModel import vtkCellArray, vtkPolyData
+        from vtkmodules.vtkIOLegacy import vtkPolyDataWriter
+        from vtkmodules.vtkIOXML import vtkXMLPolyDataWriter
+
+        pts = vtkPoints()
+        pts.SetData(numpy_to_vtk(np.asarray(mesh.vertices), deep=True))
+        cells = vtkCellArray()
+        cells.SetData(numpy_to_vtkIdTypeArray(np.arange(0, 3 * len(mesh.faces) + 1, 3, dtype=np.int64), deep=True),
+                      numpy_to_vtkIdTypeArray(np.asarray(mesh.faces, np.int64).ravel(), deep=True))
+        poly = vtkPolyData()
+        poly.SetPoints(pts)
+        poly.SetPolys(cells)
+        w = vtkXMLPolyDataWriter() if fmt == "vtp" else vtkPolyDataWriter()
+        w.SetFileName(str(path))
+        w.SetInputData(poly)
+        assert w.Write()
+    lv = load_hematoma(path)
+    assert abs(lv.grid.volume_ml / (mesh.volume / 1000) - 1) < 0.02
+    assert np.linalg.norm(lv.grid.centroid_ras() - np.array([-10.0, -20.0, 30.0])) < 0.5  # LPS on disk
+
+
+def test_mesh_marked_ras_is_not_flipped(tmp_path):
+    import trimesh
+
+    mesh = trimesh.creation.icosphere(subdivisions=4, radius=12.0)
+    mesh.apply_translation([10.0, 20.0, 30.0])
+    text = mesh.export(file_type="obj")
+    (tmp_path / "ras.obj").write_text("# SPACE=RAS\n" + text)
+    lv = load_hematoma(tmp_path / "ras.obj")
+    assert np.linalg.norm(lv.grid.centroid_ras() - np.array([10.0, 20.0, 30.0])) < 0.5
