@@ -270,4 +270,4 @@ def test_cli_plan_both(tmp_path):
     b = json.loads((tmp_path / "layered_plan.json").read_text())
     ratio = float(r.stdout.split("distQ ratio VCPP / layered:")[1].split()[0])
     assert ratio == pytest.approx(v["metrics"]["dist_q"] / b["metrics"]["dist_q"], abs=1e-3)
-    assert (tmp_path / "comparison.png").stat().st_size > 20_000
+    assert (tmp_path / "planners.png").stat().st_size > 20_000

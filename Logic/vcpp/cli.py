@@ -229,8 +229,8 @@ def cmd_plan(args) -> int:
             print(f"note ({r.plan.params.planner}): {note}")
         print(f"wrote {', '.join(str(f) for f in files.values())}")
     if len(results) > 1:
-        plot_plans(out / "comparison.png", results, titles=planners)
-        print(f"wrote {out / 'comparison.png'}")
+        plot_plans(out / "planners.png", results, titles=planners)
+        print(f"wrote {out / 'planners.png'}")
     print_metrics(results, planners)
     if len(results) == 2:
         ratio = results[0].metrics["dist_q"] / results[1].metrics["dist_q"] if results[1].metrics["dist_q"] else float("nan")
