@@ -228,3 +228,14 @@ def test_header_version_2_when_asked_and_the_controller_answers_in_kind(plan_fil
     ackm = conn.recv(2.0)
     assert ackm.device_name == "ACK_1" and ackm.header_version == 2
     conn.close()
+
+
+def test_no_controller_fails_fast_with_a_clear_message(plan_file):
+    s = socket.socket()
+    s.bind(("127.0.0.1", 0))
+    port = s.getsockname()[1]
+    s.close()  # nothing listens there
+    t0 = time.monotonic()
+    report = PlanExecution(plan_file, port=port, connect_timeout=1.0).run()
+    assert report.outcome == "failed" and "cannot reach the robot controller" in report.message
+    assert report.reached == 0 and time.monotonic() - t0 < 10

@@ -211,8 +211,11 @@ class PlanExecution:
                     conn = Connection.connect(self.host, self.port, self.connect_timeout, self.header_version)
                 except OSError as exc:
                     lost_since = lost_since or time.monotonic()
-                    if time.monotonic() - lost_since > self.reconnect_for_s:
-                        raise VCPPError(f"cannot reach the robot controller at {self.host}:{self.port} ({exc})") from None
+                    # before the first session, give up after the connect timeout; later, keep trying longer
+                    budget = self.reconnect_for_s if self.reconnects or self.last >= 0 else self.connect_timeout
+                    if time.monotonic() - lost_since > budget:
+                        raise VCPPError(f"cannot reach the robot controller at {self.host}:{self.port} ({exc}): "
+                                        "is it running, and are host and port right?") from None
                     self._emit(self._progress("reconnecting", message=f"retrying in {backoff:.1f} s: {exc}"))
                     time.sleep(backoff)
                     backoff = min(backoff * 2, 2.0)
