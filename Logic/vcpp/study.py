@@ -231,7 +231,10 @@ def _execute(specs: list[RunSpec], workers: int | None, scheduler: str | None):
     if not specs:
         return
     if scheduler:
-        from distributed import Client, as_completed
+        try:
+            from distributed import Client, as_completed
+        except ImportError:
+            raise VCPPError("--scheduler needs Dask's distributed scheduler: pip install 'vcpp[cluster]'") from None
 
         with Client(scheduler) as client:
             futures = client.map(run_one, specs, pure=False)
