@@ -236,7 +236,11 @@ def _execute(specs: list[RunSpec], workers: int | None, scheduler: str | None):
         except ImportError:
             raise VCPPError("--scheduler needs Dask's distributed scheduler: pip install 'vcpp[cluster]'") from None
 
-        with Client(scheduler) as client:
+        try:
+            client = Client(scheduler, timeout=10)
+        except (OSError, TimeoutError) as exc:
+            raise VCPPError(f"cannot reach the Dask scheduler at {scheduler} ({exc})") from None
+        with client:
             futures = client.map(run_one, specs, pure=False)
             for fut in as_completed(futures):
                 yield fut.result()
