@@ -273,3 +273,23 @@ def test_cli_info_reports_reachability():
     info = json.loads(r.stdout)
     assert info["reachable_fraction"] == pytest.approx(info["reachable_voxels"] / info["voxels"])
     assert sum(info["unreachable"].values()) + info["reachable_voxels"] == info["margin_voxels"]
+
+
+def test_numpy_fallback_motion_check_agrees_with_the_compiled_one(monkeypatch):
+    import vcpp.reachability as reach_mod
+    from vcpp.markups import read_trajectory
+    from vcpp.volume_io import load_hematoma
+
+    lv = load_hematoma(PHANTOMS / "case6.seg.nrrd")
+    e, t = read_trajectory(PHANTOMS / "case6.trajectory.mrk.json")
+    ws = build_workspace(lv.grid, apply_margin(lv.grid, 5.0), robot_by_name("r17"), EntryFrame.from_points(e, t))
+    reach = compute_reachability(ws)
+    q = reach.q[reach.reachable]
+    rng = np.random.default_rng(5)
+    a = q[rng.integers(0, len(q), 2000)]
+    b = q[rng.integers(0, len(q), 2000)]
+    fast = ws.motions_valid(a, b)
+    monkeypatch.setattr(reach_mod, "HAVE_NUMBA", False)
+    slow = ws.motions_valid(a, b)
+    assert 0 < fast.sum() < len(a)
+    assert np.mean(fast == slow) > 0.99

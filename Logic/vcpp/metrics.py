@@ -43,13 +43,8 @@ def tip_path_points(robot, q: np.ndarray, step: float) -> np.ndarray:
     if len(q) < 2:
         return robot.fk(q)
     qa, qb = q[:-1], q[1:]
-    counts = np.maximum(motion_instants(robot, qa, qb, step), 2)
-    starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
-    owner = np.repeat(np.arange(len(counts)), counts)
-    t = (np.arange(len(owner)) - starts[owner]) / (counts[owner] - 1)
-    dq = qb - qa
-    dq[:, 2] = robot.angle_difference(qa[:, 2], qb[:, 2])
-    return robot.fk(qa[owner] + t[:, None] * dq[owner])
+    qs, _ = robot.sample_moves(qa, qb, np.maximum(motion_instants(robot, qa, qb, step), 2))
+    return robot.fk(qs)
 
 
 def tip_path_length(ws: Workspace, q: np.ndarray, step: float = TIP_STEP_MM) -> float:

@@ -96,7 +96,7 @@ def _unit_volume(parts: list[Ellipsoid]) -> tuple[float, np.ndarray]:
     return float(inside.sum() * h**3), g[inside].mean(axis=0)
 
 
-def _ray_exit_ellipsoid(origin: np.ndarray, direction: np.ndarray, semi: np.ndarray) -> np.ndarray:
+def ray_exit_ellipsoid(origin: np.ndarray, direction: np.ndarray, semi: np.ndarray) -> np.ndarray:
     """Where the ray origin + t*direction (t > 0) leaves the ellipsoid |x/semi| = 1 centred at 0."""
     o, d = origin / semi, direction / semi
     a, b, c = d @ d, 2 * o @ d, o @ o - 1
@@ -143,7 +143,7 @@ def make_phantom(volume_ml: float, seed: int, spacing: np.ndarray = CT_SPACING, 
         d /= np.linalg.norm(d)
         if np.degrees(np.arccos(np.clip(d @ axis, -1, 1))) <= 25:
             break
-    entry = _ray_exit_ellipsoid(target, d, SKULL_SEMI_AXES)
+    entry = ray_exit_ellipsoid(target, d, SKULL_SEMI_AXES)
     return Phantom(grid, entry, target, float(volume_ml), int(seed))
 
 

@@ -247,13 +247,8 @@ class Workspace:
             between = moves_inside(q_from, q_to, dalpha, counts, r.Ls1, r.Ls2, r.Lc, r.kappa,
                                    self._robot_to_body_ijk, self.allowed, self.curve_samples, self.step, self.z_out)
             return ends & between
-        starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
-        owner = np.repeat(np.arange(len(counts)), counts)
-        t = (np.arange(len(owner)) - starts[owner]) / np.maximum(counts[owner] - 1, 1)
-        dq = q_to - q_from
-        dq[:, 2] = dalpha
-        ok = self.valid(q_from[owner] + t[:, None] * dq[owner])
-        return ends & np.logical_and.reduceat(ok, starts)
+        qs, starts = r.sample_moves(q_from, q_to, counts)
+        return ends & np.logical_and.reduceat(self.valid(qs), starts)
 
     def motion_valid(self, q_from: np.ndarray, q_to: np.ndarray) -> bool:
         return bool(self.motions_valid(np.asarray(q_from)[None], np.asarray(q_to)[None])[0])

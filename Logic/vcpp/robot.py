@@ -238,6 +238,18 @@ class Robot:
         t3 = np.abs(self.angle_difference(q_from[..., 2], q_to[..., 2])) / self.v_alpha
         return np.maximum(np.maximum(t1, t2), t3)
 
+    def sample_moves(self, q_from: np.ndarray, q_to: np.ndarray, counts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Configurations at ``counts[i]`` evenly spaced instants (ends included) of each synchronous
+        move ``q_from[i] -> q_to[i]``, all moves after one another; and where each move's instants start."""
+        q_from, q_to = np.atleast_2d(q_from), np.atleast_2d(q_to)
+        counts = np.asarray(counts, np.int64)
+        starts = np.concatenate([[0], np.cumsum(counts)[:-1]]).astype(np.int64)
+        owner = np.repeat(np.arange(len(counts)), counts)
+        t = (np.arange(len(owner)) - starts[owner]) / np.maximum(counts[owner] - 1, 1)
+        dq = q_to - q_from
+        dq[:, 2] = self.angle_difference(q_from[:, 2], q_to[:, 2])
+        return q_from[owner] + t[:, None] * dq[owner], starts
+
     def interpolate(self, q_from: np.ndarray, q_to: np.ndarray, t: np.ndarray) -> np.ndarray:
         """Synchronous point-to-point motion: configurations at fractions ``t`` in [0, 1] (linear in joint space)."""
         q_from, q_to = np.asarray(q_from, float), np.asarray(q_to, float)

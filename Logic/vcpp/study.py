@@ -30,7 +30,7 @@ import numpy as np
 
 from .atomic import write_text, write_with
 from .errors import VCPPError
-from .phantoms import SKULL_SEMI_AXES, _ray_exit_ellipsoid
+from .phantoms import SKULL_SEMI_AXES, ray_exit_ellipsoid
 
 COLUMNS = ["run", "case", "volume_ml", "entry", "entry_r", "entry_a", "entry_s", "target_r", "target_a", "target_s",
            "tube", "planner", "seed", "status", "reason", "coverage", "reachable_fraction", "dist_q", "dist_r3",
@@ -71,7 +71,7 @@ def sample_entries(centroid: np.ndarray, n: int, seed: int, max_angle_deg: float
         z = rng.uniform(cos_max, 1.0)
         phi = rng.uniform(0, 2 * np.pi)
         u = np.array([np.sqrt(1 - z * z) * np.cos(phi), np.sqrt(1 - z * z) * np.sin(phi), z])
-        entry = _ray_exit_ellipsoid(centroid, u, SKULL_SEMI_AXES) if inside_skull else centroid + 70.0 * u
+        entry = ray_exit_ellipsoid(centroid, u, SKULL_SEMI_AXES) if inside_skull else centroid + 70.0 * u
         out.append((entry, centroid.copy()))
     return out
 

@@ -220,7 +220,7 @@ def read_nifti(path: str | os.PathLike) -> LabelImage:
 
 
 # --------------------------------------------------------------- meshes ----
-def mesh_space(path: Path) -> str:
+def mesh_file_space(path: Path) -> str:
     """'RAS' or 'LPS' from the comment Slicer writes in the file's first bytes (default LPS)."""
     head = path.open("rb").read(4096).decode("latin-1", errors="replace").upper()
     if "SPACE=RAS" in head:
@@ -247,7 +247,7 @@ def read_mesh(path: str | os.PathLike, space: str = "auto"):
         verts, faces = np.asarray(loaded.vertices, float), np.asarray(loaded.faces, np.int64)
     if len(faces) == 0:
         raise VCPPError(f"{p} holds no triangles: give a closed surface mesh")
-    sp = mesh_space(p) if space == "auto" else space.upper()
+    sp = mesh_file_space(p) if space == "auto" else space.upper()
     if sp not in ("LPS", "RAS"):
         raise VCPPError(f"mesh space must be auto, LPS or RAS, got {space!r}")
     if sp == "LPS":
