@@ -287,7 +287,8 @@ def test_numpy_fallback_motion_check_agrees_with_the_compiled_one(monkeypatch):
     q = reach.q[reach.reachable]
     rng = np.random.default_rng(5)
     a = q[rng.integers(0, len(q), 2000)]
-    b = q[rng.integers(0, len(q), 2000)]
+    b = q[rng.integers(0, len(q), 2000)].copy()
+    b[:1000, 2] += rng.uniform(-np.pi, np.pi, 1000)  # half of them swing the tube around: some leave
     fast = ws.motions_valid(a, b)
     monkeypatch.setattr(reach_mod, "HAVE_NUMBA", False)
     slow = ws.motions_valid(a, b)
