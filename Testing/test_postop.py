@@ -181,3 +181,11 @@ def test_cli_compare_with_plan(procedure, tmp_path):
     write_scan(tmp_path / "same.seg.nrrd", post, oblique=False)
     same = compare(PHANTOMS / "case7.seg.nrrd", tmp_path / "same.seg.nrrd", doc)
     assert same.removed.sum() == (pre.grid.mask & ~post.mask).sum() and same.outside.sum() == 0
+
+
+def test_duration_comes_from_the_journal(spheres, tmp_path):
+    j = tmp_path / "j.jsonl"
+    j.write_text('{"event": "start", "t": 1000.0}\n{"event": "reached", "index": 0, "t": 1030.0}\n'
+                 '{"event": "reached", "index": 1, "t": 1600.0}\n{"event": "done", "t": 1601.0}\n')
+    rep = compare(spheres / "pre.nrrd", spheres / "post.nrrd", journal=j).report()
+    assert rep["duration_min"] == pytest.approx(10.0)
