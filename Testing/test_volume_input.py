@@ -355,3 +355,15 @@ def test_mesh_marked_ras_is_not_flipped(tmp_path):
     (tmp_path / "ras.obj").write_text("# SPACE=RAS\n" + text)
     lv = load_hematoma(tmp_path / "ras.obj")
     assert np.linalg.norm(lv.grid.centroid_ras() - np.array([10.0, 20.0, 30.0])) < 0.5
+
+
+def test_cli_phantom_writes_a_case_of_the_requested_volume(tmp_path):
+    r = run_cli("phantom", "--volume", "25", "--seed", "9", "--name", "p", "--out", tmp_path)
+    assert r.returncode == 0, r.stderr
+    info = json.loads(run_cli("info", tmp_path / "p.seg.nrrd", "--json").stdout)
+    assert abs(info["source_volume_ml"] / 25 - 1) < 0.02
+    from vcpp.markups import read_trajectory
+
+    e, t = read_trajectory(tmp_path / "p.trajectory.mrk.json")
+    assert np.linalg.norm(np.array(info["centroid_ras"]) - t) < 1.0  # the target is the centroid
+    assert 30 < np.linalg.norm(e - t) < 120  # a skull entry a tube can span
