@@ -146,3 +146,13 @@ def test_tube_selection_recommends_largest_coverage_then_shortest_path():
     top = max(r["coverage"] for r in rows)
     tied = [r for r in rows if abs(r["coverage"] - top) < 1e-12]
     assert best["coverage"] == top and best["dist_r3"] == min(r["dist_r3"] for r in tied)
+
+
+def test_a_folder_holding_another_study_is_refused(cases, tmp_path):
+    from vcpp import VCPPError
+
+    run_study(sorted(cases.iterdir())[:1], tmp_path, entries=1, tubes=["r17"], planners=["vcpp"], workers=1,
+              progress=lambda _: None)
+    with pytest.raises(VCPPError, match="other parameters"):
+        run_study(sorted(cases.iterdir())[:1], tmp_path, entries=2, tubes=["r17"], planners=["vcpp"], workers=1,
+                  progress=lambda _: None)

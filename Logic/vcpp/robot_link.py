@@ -195,7 +195,8 @@ class PlanExecution:
     def run(self) -> ExecutionReport:
         """Execute synchronously (``start()`` runs this in a thread)."""
         if self.journal and self.last < 0:
-            self.journal.write(event="start", plan=self.plan_path, plan_id=self.pid, waypoints=len(self.q), t=time.time())
+            self.journal.write(event="start", format="vcpp-journal", version=1, plan=self.plan_path, plan_id=self.pid,
+                               waypoints=len(self.q), t=time.time())
         t_start = time.monotonic()
         reached_at_start = self.last + 1
         conn: Connection | None = None

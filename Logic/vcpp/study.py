@@ -146,6 +146,27 @@ def build_specs(cases: list[Path], entries: int, tubes: list[str], planners: lis
     return specs
 
 
+STUDY_FORMAT, STUDY_VERSION = "vcpp-study", 1
+
+
+def _check_study_file(path: Path, params: dict) -> None:
+    """Record the study's parameters; a folder holding another study's runs is refused."""
+    import json
+
+    if path.exists():
+        try:
+            old = json.loads(path.read_text(encoding="utf-8"))
+        except ValueError:
+            raise VCPPError(f"{path} is damaged: remove it (and runs.csv) or choose another --out") from None
+        if old.get("format") != STUDY_FORMAT or old.get("parameters") != params:
+            raise VCPPError(f"{path.parent} holds a study with other parameters; resume it with the same ones "
+                            "or choose another --out")
+        return
+    from .atomic import write_json
+
+    write_json(path, {"format": STUDY_FORMAT, "version": STUDY_VERSION, "parameters": params})
+
+
 def read_rows(path: Path) -> list[dict]:
     """The finished rows of a ``runs.csv``; a torn last line (a killed study) is dropped."""
     if not path.exists():
@@ -195,6 +216,9 @@ def run_study(cases: list[Path], out: str | os.PathLike, entries: int = 10, tube
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     runs_csv = out / "runs.csv"
+    _check_study_file(out / "study.json", {
+        "cases": [str(c) for c in cases], "entries": int(entries), "tubes": list(tubes), "planners": list(planners),
+        "seed": int(seed), "margin_mm": float(margin_mm), "voxel_size_mm": float(voxel_size)})
     specs = build_specs(cases, entries, list(tubes), list(planners), seed, margin_mm, voxel_size)
     done_rows = {r["run"]: r for r in read_rows(runs_csv)}
     if runs_csv.exists() and done_rows:
