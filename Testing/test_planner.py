@@ -14,7 +14,7 @@ from conftest import PHANTOMS
 from vcpp.entry import transform_points
 from vcpp.markups import read_control_points, read_trajectory
 from vcpp.metrics import swept_mask, tip_path_length
-from vcpp.pipeline import PlanRequest, plan_prepared, prepare, visited_mask
+from vcpp.pipeline import PlanRequest, plan_prepared, prepare, run_plan, visited_mask
 from vcpp.plan_files import load_plan, write_outputs
 from vcpp.planner import PlannerParams
 from vcpp.robot import robot_by_name
@@ -271,3 +271,43 @@ def test_cli_plan_both(tmp_path):
     ratio = float(r.stdout.split("distQ ratio VCPP / layered:")[1].split()[0])
     assert ratio == pytest.approx(v["metrics"]["dist_q"] / b["metrics"]["dist_q"], abs=1e-3)
     assert (tmp_path / "planners.png").stat().st_size > 20_000
+
+
+def test_avoided_structure_is_respected_by_every_move_vias_included(tmp_path):
+    from vcpp.grid import VoxelGrid
+
+    """A vessel through the middle of case 3: no backbone point of any waypoint or any sampled
+    instant of any move comes within the clearance of it."""
+    from vcpp.entry import transform_points
+    from vcpp.robot import Robot
+
+    src = read_segmentation(PHANTOMS / "case3.seg.nrrd")
+    hem = src.mask(src.find("Hematoma"))
+    idx = np.argwhere(hem)
+    c = idx.mean(axis=0).round().astype(int)
+    vessel = np.zeros_like(hem)
+    vessel[c[0] - 4:c[0] + 4, :, c[2]] = True  # a 4 mm wide band across one slice
+    hem_only = hem & ~vessel
+    from vcpp.volume_io import SegmentOut, write_segmentation
+
+    path = tmp_path / "two.seg.nrrd"
+    write_segmentation(path, src.ijk_to_ras, [SegmentOut("Hematoma", hem_only), SegmentOut("Vessel", vessel)])
+    e, t = read_trajectory(PHANTOMS / "case3.trajectory.mrk.json")
+    free = run_plan(PlanRequest(str(path), tuple(e), tuple(t), segment="Hematoma"))
+    res = run_plan(PlanRequest(str(path), tuple(e), tuple(t), segment="Hematoma", avoid=["Vessel"], clearance_mm=1.0))
+    ws = res.prepared.workspace
+    assert res.metrics["unreachable"].get("obstacle:Vessel", 0) > 0
+    assert res.metrics["visits"] < free.metrics["visits"]
+    from scipy.spatial import cKDTree
+
+    # independent check: distance to the vessel's voxels (boxes of the CT grid), by a KD-tree on their centres
+    centres = VoxelGrid(vessel, src.ijk_to_ras).centers_ras()
+    half_box = np.linalg.norm(np.linalg.norm(src.ijk_to_ras[:3, :3], axis=0)) / 2
+    tree = cKDTree(centres)
+    q = res.plan.q
+    qs, _ = ws.robot.sample_moves(q[:-1], q[1:], ws.motion_instants(q[:-1], q[1:]))
+    nearest = np.inf
+    for chunk in np.array_split(np.vstack([q, qs]), 40):
+        pts = transform_points(ws.robot_to_ras, ws.robot.backbone(chunk, step=0.5).reshape(-1, 3))
+        nearest = min(nearest, float(tree.query(pts)[0].min()))
+    assert nearest - half_box >= 1.0  # the clearance, from the vessel's voxels themselves

@@ -40,20 +40,27 @@ class Obstacle:
     name: str
     grid: VoxelGrid
     clearance: float = 0.0
-    _forbidden: VoxelGrid | None = field(default=None, repr=False, compare=False)
+    _cache: dict = field(default_factory=dict, repr=False, compare=False)
 
-    def forbidden(self) -> VoxelGrid:
-        """The obstacle dilated by its clearance, on a padded copy of its grid."""
-        if self._forbidden is None:
-            pad = int(np.ceil(self.clearance / self.grid.spacing.min())) + 1
+    def forbidden(self, extra_mm: float = 0.0) -> VoxelGrid:
+        """Where no part of the robot may be, on a padded copy of the obstacle's grid, conservatively.
+
+        A point looked up here (nearest voxel) is flagged whenever it lies within
+        ``clearance + extra_mm`` of an obstacle voxel (the whole voxel, not its centre):
+        the dilation adds the grid's voxel diagonal, half for the voxel's own extent and
+        half for the nearest-voxel lookup. ``extra_mm`` lets a coarser grid sample this
+        one safely (half that grid's voxel diagonal).
+        """
+        key = round(float(extra_mm), 9)
+        if key not in self._cache:
+            reach = self.clearance + extra_mm + float(np.linalg.norm(self.grid.spacing))
+            pad = int(np.ceil(reach / self.grid.spacing.min())) + 1
             mask = np.pad(self.grid.mask, pad)
             m = self.grid.ijk_to_ras.copy()
             m[:3, 3] = m[:3, :3] @ np.full(3, -pad) + m[:3, 3]
-            if self.clearance > 0:
-                dist = ndimage.distance_transform_edt(~mask, sampling=self.grid.spacing)
-                mask = dist <= self.clearance + 1e-9
-            object.__setattr__(self, "_forbidden", VoxelGrid(mask, m))
-        return self._forbidden  # type: ignore[return-value]
+            dist = ndimage.distance_transform_edt(~mask, sampling=self.grid.spacing)
+            self._cache[key] = VoxelGrid(dist <= reach + 1e-9, m)
+        return self._cache[key]
 
 
 @dataclass
@@ -83,51 +90,45 @@ class Workspace:
     def __post_init__(self) -> None:
         self.robot_to_ras = self.frame.robot_to_ras()
         self._robot_to_body_ijk = self.body.ras_to_ijk @ self.robot_to_ras
-        # obstacles (dilated by their clearance) sampled at the body grid's voxel centres
+        # obstacles sampled at the body grid's voxel centres, dilated by half its voxel diagonal too, so a
+        # point anywhere in an allowed body voxel keeps the clearance (the checks look points up by voxel)
         centers = self.body.ijk_to_ras_points(np.argwhere(np.ones(self.body.shape, bool)))
-        self._obstacle_masks = [ob.forbidden().contains_ras(centers).reshape(self.body.shape) for ob in self.obstacles]
+        half_diag = float(np.linalg.norm(self.body.spacing)) / 2
+        self._obstacle_masks = [ob.forbidden(half_diag).contains_ras(centers).reshape(self.body.shape)
+                                for ob in self.obstacles]
         self.allowed = self.body.mask.copy()
         for m in self._obstacle_masks:
             self.allowed &= ~m
         self.z_in, self.z_out = self._axis_interval()
 
     # ------------------------------------------------------------- regions --
-    def _allowed_robot(self, pts_robot: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """For robot-frame points ``(..., 3)``: inside the body, and the index of the obstacle hit (-1 none)."""
+    def _lookup(self, mask: np.ndarray, pts_robot: np.ndarray) -> np.ndarray:
+        """``mask`` (on the body grid) at robot-frame points ``(..., 3)``, nearest voxel; False outside."""
         m = self._robot_to_body_ijk
         ijk = np.rint(pts_robot @ m[:3, :3].T + m[:3, 3]).astype(np.int64)
-        shape = np.array(self.body.shape)
-        ok = np.all((ijk >= 0) & (ijk < shape), axis=-1)
-        inside = np.zeros(ijk.shape[:-1], dtype=bool)
+        ok = np.all((ijk >= 0) & (ijk < np.array(mask.shape)), axis=-1)
+        out = np.zeros(ijk.shape[:-1], dtype=bool)
         sel = ijk[ok]
-        inside[ok] = self.body.mask[sel[:, 0], sel[:, 1], sel[:, 2]]
-        hit = np.full(ijk.shape[:-1], -1, dtype=np.int64)
-        if self.obstacles:
-            ras = transform_points(self.robot_to_ras, pts_robot)
-            for n, ob in enumerate(self.obstacles):
-                h = ob.forbidden().contains_ras(ras)
-                hit = np.where((hit < 0) & h, n, hit)
-        return inside, hit
+        out[ok] = mask[sel[:, 0], sel[:, 1], sel[:, 2]]
+        return out
 
     def _axis_interval(self) -> tuple[float, float]:
         """Where the entry axis first enters the allowed volume, and where it next leaves it (robot z, mm)."""
         z = np.arange(0.0, self.robot.Ls2 + self.robot.r * 2 + self.step, self.step / 2)
         pts = np.stack([np.zeros_like(z), np.zeros_like(z), z], axis=-1)
-        inside, hit = self._allowed_robot(pts)
-        allowed = inside & (hit < 0)
+        allowed = self._lookup(self.allowed, pts)
         if not allowed.any():
             return float("nan"), float("nan")
         first = int(np.argmax(allowed))
-        # obstacles on the straight path through tissue refuse the trajectory
-        skull = self.frame.standoff
-        before = (z >= skull) & (z <= z[first]) & (hit >= 0)
-        if before.any():
-            name = self.obstacles[int(hit[before][0])].name
-            raise VCPPError(
-                f"the trajectory's straight part crosses '{name}' (within its "
-                f"{self.obstacles[int(hit[before][0])].clearance:g} mm clearance) before reaching the hematoma: "
-                "choose another entry point or target"
-            )
+        # obstacles on the straight path through tissue (before the hematoma) refuse the trajectory
+        if self.obstacles:
+            before = (z >= self.frame.standoff) & (z <= z[first])
+            ras = transform_points(self.robot_to_ras, pts[before])
+            for ob in self.obstacles:
+                if ob.forbidden().contains_ras(ras).any():
+                    raise VCPPError(
+                        f"the trajectory's straight part crosses '{ob.name}' (within its {ob.clearance:g} mm "
+                        "clearance) before reaching the hematoma: choose another entry point or target")
         after = np.nonzero(~allowed[first:])[0]
         last = first + (int(after[0]) - 1 if len(after) else len(z) - 1 - first)
         return float(z[first]), float(z[last])
