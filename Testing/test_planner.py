@@ -311,3 +311,25 @@ def test_avoided_structure_is_respected_by_every_move_vias_included(tmp_path):
         pts = transform_points(ws.robot_to_ras, ws.robot.backbone(chunk, step=0.5).reshape(-1, 3))
         nearest = min(nearest, float(tree.query(pts)[0].min()))
     assert nearest - half_box >= 1.0  # the clearance, from the vessel's voxels themselves
+
+
+def test_plain_python_fallback_of_the_greedy_loop_gives_the_same_order():
+    """Without numba the same source runs as plain Python: run it so (``py_func``) and compare."""
+    from vcpp import tour
+
+    if not hasattr(tour._greedy, "py_func"):
+        pytest.skip("numba is not installed: the plain Python loop is what runs everywhere")
+    req = request_for(7)
+    prep = prepare(req)
+    reach = prep.reach
+    cand = np.nonzero(reach.reachable)[0][:400]
+    q = np.ascontiguousarray(reach.q[cand])
+    radial = prep.workspace.robot.radial_offset(prep.workspace.robot.lengths(q)[1])
+    shell = np.minimum((np.linalg.norm(reach.tips_ras[cand] - reach.tips_ras[cand[0]], axis=1) / 2.0).astype(int), 3)
+    prio = np.random.default_rng(3).permutation(len(cand))
+    fast, _ = greedy_order(q, radial, radial < 1e-6, shell, prio, 0, (0.7, 0.15, 0.15), True)
+    order = np.argsort(shell, kind="stable").astype(np.int64)
+    starts = np.searchsorted(shell[order], np.arange(shell.max() + 2)).astype(np.int64)
+    slow, _ = tour._greedy.py_func(q, radial, radial < 1e-6, order, starts, prio.astype(np.int64), 0,
+                                   np.array([0.7, 0.15, 0.15]), True)
+    assert np.array_equal(fast, slow)
