@@ -189,3 +189,16 @@ def test_duration_comes_from_the_journal(spheres, tmp_path):
                  '{"event": "reached", "index": 1, "t": 1600.0}\n{"event": "done", "t": 1601.0}\n')
     rep = compare(spheres / "pre.nrrd", spheres / "post.nrrd", journal=j).report()
     assert rep["duration_min"] == pytest.approx(10.0)
+
+
+def test_post_op_surface_mesh_is_compared_on_the_pre_op_lattice(spheres, tmp_path):
+    import trimesh
+
+    mesh = trimesh.creation.icosphere(subdivisions=5, radius=R2)
+    mesh.apply_translation(C2 * np.array([-1.0, -1.0, 1.0]))  # written in LPS, as Slicer exports
+    mesh.export(str(tmp_path / "post.stl"))
+    rep = compare(spheres / "pre.nrrd", tmp_path / "post.stl").report()
+    d = np.linalg.norm(C2 - C1)
+    vi = lens_ml(R1, R2, d)
+    assert rep["remaining_ml"] == pytest.approx(vi, abs=0.03 * 4 / 3 * np.pi * R1**3 / 1000)
+    assert rep["post_volume_ml"] == pytest.approx(mesh.volume / 1000, rel=0.03)
