@@ -275,6 +275,7 @@ def test_cli_info_json():
         (["info", "{seg}", "--segment", "Nope"], "not found"),
         (["info", "{seg}", "--margin", "40"], "leaves nothing"),
         (["plan", "{seg}", "--entry", "0,0,0", "--out", "{out}"], "trajectory is missing"),
+        (["plan", "{seg}", "--trajectory", "{traj}", "--out", "{flat}"], "File exists"),
     ],
 )
 def test_cli_bad_input_is_one_line_exit_2_and_no_output(tmp_path, args, fragment):
@@ -284,7 +285,8 @@ def test_cli_bad_input_is_one_line_exit_2_and_no_output(tmp_path, args, fragment
     nrrd.write(str(tmp_path / "float.nrrd"), np.random.default_rng(0).random((5, 5, 5)),
                {"space": "left-posterior-superior", "space directions": np.eye(3), "space origin": np.zeros(3)})
     subst = {"{flat}": tmp_path / "flat.nrrd", "{float}": tmp_path / "float.nrrd",
-             "{seg}": PHANTOMS / "case7.seg.nrrd", "{out}": tmp_path / "out"}
+             "{seg}": PHANTOMS / "case7.seg.nrrd", "{out}": tmp_path / "out",
+             "{traj}": PHANTOMS / "case7.trajectory.mrk.json"}
     r = run_cli(*[subst.get(a, a) for a in args], cwd=tmp_path)
     assert r.returncode == 2
     lines = r.stderr.strip().splitlines()

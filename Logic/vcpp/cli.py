@@ -587,6 +587,10 @@ def main(argv: list[str] | None = None) -> int:
     except VCPPError as exc:
         print(f"vcpp: error: {exc}", file=sys.stderr)
         return 2
+    except OSError as exc:  # the file system said no (an output path that is a file, no permission, disk full)
+        where = f" ({exc.filename})" if getattr(exc, "filename", None) else ""
+        print(f"vcpp: error: {exc.strerror or exc}{where}: check the paths and permissions", file=sys.stderr)
+        return 2
     except KeyboardInterrupt:
         print("vcpp: interrupted", file=sys.stderr)
         return 130
