@@ -121,7 +121,7 @@ def test_greedy_kernel_equals_a_full_scan():
     ws, reach = prep.workspace, prep.reach
     cand = np.nonzero(reach.reachable)[0][:600]
     q = reach.q[cand]
-    radial = ws.robot.radial_offset(ws.robot.lengths(q)[1])
+    radial = ws.robot.tip_offset(q)
     tips = reach.tips_ras[cand]
     shell = np.minimum((np.linalg.norm(tips - tips[0], axis=1) / 2.0).astype(int), 4)
     prio = np.random.default_rng(1).permutation(len(cand))
@@ -324,7 +324,7 @@ def test_plain_python_fallback_of_the_greedy_loop_gives_the_same_order():
     reach = prep.reach
     cand = np.nonzero(reach.reachable)[0][:400]
     q = np.ascontiguousarray(reach.q[cand])
-    radial = prep.workspace.robot.radial_offset(prep.workspace.robot.lengths(q)[1])
+    radial = prep.workspace.robot.tip_offset(q)
     shell = np.minimum((np.linalg.norm(reach.tips_ras[cand] - reach.tips_ras[cand[0]], axis=1) / 2.0).astype(int), 3)
     prio = np.random.default_rng(3).permutation(len(cand))
     fast, _ = greedy_order(q, radial, radial < 1e-6, shell, prio, 0, (0.7, 0.15, 0.15), True)

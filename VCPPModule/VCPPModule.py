@@ -307,13 +307,13 @@ class VCPPModuleLogic(ScriptedLoadableModuleLogic):
             os.remove(journal)
         return PlanExecution(self.lastPlanPath, p.host, p.port, journal=journal, resume=resume).start()
 
-    def _post_file(self, p, post_segment_id) -> str:
-        """The post-op segment as a .seg.nrrd the Logic reads (through our writer: same geometry)."""
+    def _segment_file(self, segmentation_node, segment_id, name: str) -> str:
+        """A segment as a .seg.nrrd the Logic reads (through our writer: the segment's own geometry)."""
         import vcpp_mrml as mm
         from vcpp.volume_io import SegmentOut, write_segmentation
 
-        image = mm.segment_label_image(p.postSegmentation, post_segment_id)
-        path = os.path.join(slicer.app.temporaryPath, "VCPP", "post.seg.nrrd")
+        image = mm.segment_label_image(segmentation_node, segment_id)
+        path = os.path.join(slicer.app.temporaryPath, "VCPP", f"{name}.seg.nrrd")
         os.makedirs(os.path.dirname(path), exist_ok=True)
         write_segmentation(path, image.ijk_to_ras, [SegmentOut("Hematoma", image.data > 0)])
         return path
@@ -329,20 +329,11 @@ class VCPPModuleLogic(ScriptedLoadableModuleLogic):
         doc = json.load(open(self.lastPlanPath))
         pre_path = doc["inputs"]["input"]
         if not os.path.exists(pre_path):
-            pre_path = self._pre_file(p, segment_id)
+            pre_path = self._segment_file(p.segmentation, segment_id, "pre")
             doc = None
-        cmp = compare(pre_path, self._post_file(p, post_segment_id), doc)
+        cmp = compare(pre_path, self._segment_file(p.postSegmentation, post_segment_id, "post"), doc)
         mm.show_comparison(slicer.mrmlScene, cmp)
         return cmp.report()
-
-    def _pre_file(self, p, segment_id) -> str:
-        import vcpp_mrml as mm
-        from vcpp.volume_io import SegmentOut, write_segmentation
-
-        image = mm.segment_label_image(p.segmentation, segment_id)
-        path = os.path.join(slicer.app.temporaryPath, "VCPP", "pre.seg.nrrd")
-        write_segmentation(path, image.ijk_to_ras, [SegmentOut("Hematoma", image.data > 0)])
-        return path
 
     def replan(self, p, post_segment_id):
         import json
@@ -355,7 +346,7 @@ class VCPPModuleLogic(ScriptedLoadableModuleLogic):
         doc = json.load(open(self.lastPlanPath))
         journal = os.path.join(slicer.app.temporaryPath, "VCPP", "journal.jsonl")
         q = current_q_from_journal(journal, doc) if os.path.exists(journal) else np.array(doc["waypoints"][0]["q"])
-        rr = replan(doc, self._post_file(p, post_segment_id), q)
+        rr = replan(doc, self._segment_file(p.postSegmentation, post_segment_id, "post"), q)
         if rr.status == "planned":
             mm.show_plan(slicer.mrmlScene, rr.result, prefix="VCPP re-plan")
         return rr

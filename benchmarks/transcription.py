@@ -52,7 +52,7 @@ def transcription_plan(request: PlanRequest) -> dict:
     start = int(np.argmin(np.linalg.norm(tips - c, axis=1)))
     shell = np.minimum((np.linalg.norm(tips - tips[start], axis=1) / width).astype(int), request.params.shells - 1)
     prio = np.random.default_rng(request.params.seed).permutation(len(cand))
-    radial = ws.robot.radial_offset(ws.robot.lengths(q)[1])
+    radial = ws.robot.tip_offset(q)
     on_axis = radial < 1e-6
     w1, w2, w3 = request.params.weights
     visited = np.zeros(len(cand), bool)

@@ -64,6 +64,14 @@ def swept_mask(ws: Workspace, tip_ras: np.ndarray, radius_mm: float) -> np.ndarr
     return within_radius(ws.hematoma, tip_ras, radius_mm)
 
 
+def swept_by_plan(ws: Workspace, q: np.ndarray, radius_mm: float) -> np.ndarray:
+    """Hematoma voxels within ``radius_mm`` of the tip path of configurations ``q`` (sampled at half a voxel)."""
+    if not len(q):
+        return np.zeros(ws.hematoma.shape, bool)
+    pts = tip_path(ws, q, ws.hematoma.voxel_size / 2)
+    return swept_mask(ws, transform_points(ws.robot_to_ras, pts), radius_mm)
+
+
 def within_radius(grid, tip_ras: np.ndarray, radius_mm: float) -> np.ndarray:
     """Voxels of ``grid``'s mask whose centre lies within ``radius_mm`` of one of the RAS points
     (each point taken at its nearest voxel centre)."""
@@ -95,8 +103,7 @@ def compute_metrics(ws: Workspace, reach: Reachability, plan: Plan, aspiration_r
     else:
         dist_q = cost_sum = est_time = 0.0
     dist_r3 = tip_path_length(ws, q) if len(q) else 0.0
-    pts = tip_path(ws, q, ws.hematoma.voxel_size / 2) if len(q) else np.zeros((0, 3))
-    swept = swept_mask(ws, transform_points(ws.robot_to_ras, pts), aspiration_radius) if len(pts) else np.zeros(ws.hematoma.shape, bool)
+    swept = swept_by_plan(ws, q, aspiration_radius)
     swept_ml = float(swept.sum() * ws.hematoma.voxel_volume_mm3 / 1000)
     residual = ws.hematoma.volume_ml - swept_ml
     return {

@@ -19,7 +19,7 @@ from .atomic import write_json, write_text, write_with
 from .entry import transform_points
 from .errors import VCPPError
 from .markups import write_markups
-from .metrics import swept_mask, tip_path
+from .metrics import swept_by_plan, tip_path
 from .pipeline import PlanResult, visited_mask
 from .robot import Robot
 from .volume_io import SegmentOut, write_segmentation
@@ -88,8 +88,7 @@ def coverage_segments(result: PlanResult) -> list[SegmentOut]:
     ``write_outputs`` writes them on the planning grid (exact voxels) and, resampled, on the
     input labelmap's own grid (``coverage.seg.nrrd``: the same geometry as the input)."""
     ws = result.prepared.workspace
-    pts = transform_points(ws.robot_to_ras, tip_path(ws, result.plan.q, ws.hematoma.voxel_size / 2)) if len(result.plan) else np.zeros((0, 3))
-    swept = swept_mask(ws, pts, result.request.aspiration_radius_mm) if len(pts) else np.zeros(ws.hematoma.shape, bool)
+    swept = swept_by_plan(ws, result.plan.q, result.request.aspiration_radius_mm)
     return [
         SegmentOut("Hematoma", ws.hematoma.mask, (0.85, 0.60, 0.45)),
         SegmentOut("Safety margin volume", ws.tips.mask, (0.95, 0.80, 0.55)),

@@ -104,7 +104,7 @@ def _start_index(reach: Reachability, idx: np.ndarray, point: np.ndarray) -> int
     return int(np.argmin(d))
 
 
-def _on_axis(radial: np.ndarray, ws: Workspace) -> np.ndarray:
+def _on_axis(radial: np.ndarray) -> np.ndarray:
     # a voxel centre within 1e-6 mm of the axis: IK gave it alpha_ref, it has no rotation of its own
     return radial < 1e-6
 
@@ -121,8 +121,8 @@ def vcpp_order(ws: Workspace, params: PlannerParams, q: np.ndarray, tips: np.nda
     shell = np.minimum((dist / width).astype(np.int64), params.shells - 1)
     rng = np.random.default_rng(params.seed)
     priority = rng.permutation(len(q))
-    radial = ws.robot.radial_offset(ws.robot.lengths(q)[1])
-    order, alpha = greedy_order(q, radial, _on_axis(radial, ws), shell, priority, start, params.weights,
+    radial = ws.robot.tip_offset(q)
+    order, alpha = greedy_order(q, radial, _on_axis(radial), shell, priority, start, params.weights,
                                 ws.robot.free_rotation)
     return order, alpha, width
 
@@ -189,8 +189,8 @@ def plan(ws: Workspace, reach: Reachability, params: PlannerParams = PlannerPara
         if final is not None:
             order = order[order != final]
         # on-axis voxels keep the previous alpha (least actuator change), as in VCPP
-        radial = ws.robot.radial_offset(ws.robot.lengths(reach.q[cand])[1])
-        axis = _on_axis(radial, ws)
+        radial = ws.robot.tip_offset(reach.q[cand])
+        axis = _on_axis(radial)
         prev = alpha[order[0]] if start_q is None else start_q[2]
         for i in order:
             if axis[i]:
@@ -198,7 +198,7 @@ def plan(ws: Workspace, reach: Reachability, params: PlannerParams = PlannerPara
             prev = alpha[i]
     if final is not None:
         order = np.append(order, final)
-        if _on_axis(ws.robot.radial_offset(ws.robot.lengths(reach.q[cand[final]])[1]), ws):
+        if _on_axis(ws.robot.tip_offset(reach.q[cand[final]])):
             alpha[final] = alpha[order[-2]] if len(order) > 1 else alpha[final]
     q = reach.q[cand].copy()
     q[:, 2] = alpha

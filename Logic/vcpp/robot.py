@@ -119,6 +119,10 @@ class Robot:
         """The tip's distance from the insertion axis (mm) for exposed curved length ``l2``."""
         return (1.0 - np.cos(self.kappa * np.asarray(l2, float))) / self.kappa
 
+    def tip_offset(self, q: np.ndarray) -> np.ndarray:
+        """The tip's distance from the insertion axis (mm) at configuration(s) ``q``."""
+        return self.radial_offset(self.lengths(q)[1])
+
     def fk(self, q: np.ndarray) -> np.ndarray:
         """Tip position(s) in the robot frame (mm)."""
         q = np.asarray(q, float)
@@ -210,8 +214,8 @@ class Robot:
         rotation with the tip on the axis costs nothing, as it moves nothing.
         """
         q_from, q_to = np.asarray(q_from, float), np.asarray(q_to, float)
-        d_from = self.radial_offset(self.lengths(q_from)[1])
-        d_to = self.radial_offset(self.lengths(q_to)[1])
+        d_from = self.tip_offset(q_from)
+        d_to = self.tip_offset(q_to)
         return np.abs(self.angle_difference(q_from[..., 2], q_to[..., 2])) * (d_from + d_to) / 2
 
     def cost(self, q_from: np.ndarray, q_to: np.ndarray, weights=PAPER_WEIGHTS) -> np.ndarray:
