@@ -41,9 +41,9 @@ def _add_input(p: argparse.ArgumentParser) -> None:
                    help="distance-transform erosion (default) or the paper's centroid shrink, Eq. (1)")
 
 
-def _add_robot(p: argparse.ArgumentParser, required: bool) -> None:
-    p.add_argument("--entry", type=_triple, required=required, help="entry point on the skull, R,A,S mm")
-    p.add_argument("--target", type=_triple, required=required, help="a target point along the trajectory, R,A,S mm")
+def _add_robot(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--entry", type=_triple, help="entry point on the skull, R,A,S mm")
+    p.add_argument("--target", type=_triple, help="a target point along the trajectory, R,A,S mm")
     p.add_argument("--trajectory", help="a Slicer markups line (.mrk.json): entry, target (instead of --entry/--target)")
     p.add_argument("--radius", type=float, help="curved tube radius in mm (Lc = r*pi, Ls1 = Ls2 = 160)")
     p.add_argument("--tube", help="a named tube: paper-physical, r17, r19, r21, r23 (default r17)")
@@ -465,7 +465,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("info", help="volume, grid, margin and reachability of a hematoma")
     _add_input(p)
-    _add_robot(p, required=False)
+    _add_robot(p)
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=cmd_info)
 
@@ -478,14 +478,14 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("plan", help="plan coverage of a hematoma and write the plan files")
     _add_input(p)
-    _add_robot(p, required=False)
+    _add_robot(p)
     p.add_argument("--planner", choices=["vcpp", "layered", "both"], default="vcpp")
     _add_planner(p)
     p.set_defaults(func=cmd_plan)
 
     p = sub.add_parser("compare-planners", help="VCPP and the layer-by-layer baseline side by side")
     _add_input(p)
-    _add_robot(p, required=False)
+    _add_robot(p)
     _add_planner(p)
     p.set_defaults(func=cmd_compare_planners)
 
@@ -539,7 +539,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("tubes", help="compare the tubes of a set on one case and recommend one")
     _add_input(p)
-    _add_robot(p, required=False)
+    _add_robot(p)
     p.add_argument("--radii", default="17,19,21,23,paper-physical", help="tubes: radii in mm, names, or FROM:TO:STEP")
     p.set_defaults(func=cmd_tubes)
 
