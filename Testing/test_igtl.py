@@ -12,10 +12,10 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from vcpp.igtl import (HEADER_SIZE, CommandMessage, MessageReader, NDArrayMessage, PointMessage, PositionMessage,
+from vcpp.link.igtl import (HEADER_SIZE, CommandMessage, MessageReader, NDArrayMessage, PositionMessage,
                        ProtocolError, QueryMessage, RawMessage, SensorMessage, StatusMessage, StringMessage,
                        TransformMessage, crc64, decode_all, encode)
-from vcpp.robot_protocol import Connection
+from vcpp.link.protocol import Connection
 
 VECTORS = Path(__file__).resolve().parents[2] / "shared" / "igtl-vectors"
 if not VECTORS.exists():

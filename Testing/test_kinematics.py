@@ -11,11 +11,11 @@ import pytest
 
 from conftest import PHANTOMS
 from vcpp import VCPPError
-from vcpp.entry import EntryFrame
-from vcpp.grid import VoxelGrid
-from vcpp.margin import apply_margin
-from vcpp.reachability import Obstacle, build_workspace, compute_reachability
-from vcpp.robot import Robot, robot_by_name
+from vcpp.robot.entry import EntryFrame
+from vcpp.volume.grid import VoxelGrid
+from vcpp.volume.margin import apply_margin
+from vcpp.planning.workspace import Obstacle, build_workspace, compute_reachability
+from vcpp.robot.kinematics import Robot, robot_by_name
 
 R = 20.0
 ROBOT = Robot(r=R)  # Lc = 20 pi, Ls1 = Ls2 = 160
@@ -167,7 +167,7 @@ def test_tube_that_pokes_out_of_a_thin_slab_is_rejected_and_inside_a_sphere_acce
 
 def test_motion_through_a_notch_is_rejected_though_both_ends_are_fine():
     """A box with its R > 2 half missing, entered along +S. Robot -y is anterior and +x is -R
-    (see vcpp.entry), so a curved tube bent toward +A or -A lies in the box, but rotating it the
+    (see vcpp.robot.entry), so a curved tube bent toward +A or -A lies in the box, but rotating it the
     short way from one to the other swings the tip through R = +15: out of the volume."""
     robot = Robot(r=15.0)
     ijk = np.indices((50, 50, 75)).transpose(1, 2, 3, 0)
@@ -186,7 +186,7 @@ def test_motion_through_a_notch_is_rejected_though_both_ends_are_fine():
     assert ws.robot_to_ras[:3, :3] @ robot.fk(mid) @ np.array([1.0, 0, 0]) > 10
     assert not ws.motion_valid(qa, qb)
     # the same move through the sheathed path passes every check
-    from vcpp.planner import via_configurations
+    from vcpp.planning.planner import via_configurations
 
     va, vb = via_configurations(ws, qa[None], qb[None])
     path = [qa, va[0], vb[0], qb]
@@ -195,8 +195,8 @@ def test_motion_through_a_notch_is_rejected_though_both_ends_are_fine():
 
 def test_compiled_and_numpy_checks_agree():
     lv_path = PHANTOMS / "case6.seg.nrrd"
-    from vcpp.markups import read_trajectory
-    from vcpp.volume_io import load_hematoma
+    from vcpp.volume.markups import read_trajectory
+    from vcpp.volume.io import load_hematoma
 
     lv = load_hematoma(lv_path)
     e, t = read_trajectory(PHANTOMS / "case6.trajectory.mrk.json")
@@ -213,8 +213,8 @@ def test_compiled_and_numpy_checks_agree():
 
 
 def test_reachability_on_a_phantom_and_obstacles(tmp_path):
-    from vcpp.markups import read_trajectory
-    from vcpp.volume_io import SegmentOut, load_hematoma, write_segmentation
+    from vcpp.volume.markups import read_trajectory
+    from vcpp.volume.io import load_hematoma
 
     lv = load_hematoma(PHANTOMS / "case3.seg.nrrd")
     e, t = read_trajectory(PHANTOMS / "case3.trajectory.mrk.json")
@@ -251,8 +251,8 @@ def test_reachability_on_a_phantom_and_obstacles(tmp_path):
 
 
 def test_retraction_point_is_where_the_axis_enters():
-    from vcpp.markups import read_trajectory
-    from vcpp.volume_io import load_hematoma
+    from vcpp.volume.markups import read_trajectory
+    from vcpp.volume.io import load_hematoma
 
     lv = load_hematoma(PHANTOMS / "case4.seg.nrrd")
     e, t = read_trajectory(PHANTOMS / "case4.trajectory.mrk.json")
@@ -276,9 +276,9 @@ def test_cli_info_reports_reachability():
 
 
 def test_numpy_fallback_motion_check_agrees_with_the_compiled_one(monkeypatch):
-    import vcpp.reachability as reach_mod
-    from vcpp.markups import read_trajectory
-    from vcpp.volume_io import load_hematoma
+    import vcpp.planning.workspace as reach_mod
+    from vcpp.volume.markups import read_trajectory
+    from vcpp.volume.io import load_hematoma
 
     lv = load_hematoma(PHANTOMS / "case6.seg.nrrd")
     e, t = read_trajectory(PHANTOMS / "case6.trajectory.mrk.json")

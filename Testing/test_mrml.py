@@ -14,9 +14,9 @@ slicer = pytest.importorskip("slicer")
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "VCPPModule"))
 import vcpp_mrml as mm  # noqa: E402
 
-from vcpp.grid import VoxelGrid  # noqa: E402
-from vcpp.markups import read_control_points, read_trajectory  # noqa: E402
-from vcpp.volume_io import SegmentOut, load_hematoma, read_segmentation, write_segmentation  # noqa: E402
+from vcpp.volume.grid import VoxelGrid  # noqa: E402
+from vcpp.volume.markups import read_control_points, read_trajectory  # noqa: E402
+from vcpp.volume.io import SegmentOut, load_hematoma, read_segmentation, write_segmentation  # noqa: E402
 
 
 @pytest.fixture(scope="module", autouse=True)
@@ -118,7 +118,7 @@ def test_line_points_are_world_coordinates():
 
 
 def test_plan_shown_in_the_scene_and_curve_through_slicers_markups_storage(tmp_path):
-    from vcpp.pipeline import PlanRequest, run_plan
+    from vcpp.planning.pipeline import PlanRequest, run_plan
 
     e, t = read_trajectory(PHANTOMS / "case7.trajectory.mrk.json")
     res = run_plan(PlanRequest(str(PHANTOMS / "case7.seg.nrrd"), tuple(e), tuple(t)))

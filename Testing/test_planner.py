@@ -11,15 +11,16 @@ import numpy as np
 import pytest
 
 from conftest import PHANTOMS
-from vcpp.entry import transform_points
-from vcpp.markups import read_control_points, read_trajectory
-from vcpp.metrics import swept_mask, tip_path_length
-from vcpp.pipeline import PlanRequest, plan_prepared, prepare, run_plan, visited_mask
-from vcpp.plan_files import load_plan, write_outputs
-from vcpp.planner import PlannerParams
-from vcpp.robot import robot_by_name
-from vcpp.tour import greedy_order, greedy_order_reference
-from vcpp.volume_io import read_segmentation
+from vcpp.robot.entry import transform_points
+from vcpp.volume.markups import read_control_points, read_trajectory
+from vcpp.planning.metrics import swept_mask, tip_path_length
+from vcpp.planning.pipeline import PlanRequest, plan_prepared, prepare, run_plan, visited_mask
+from vcpp.outputs.files import write_outputs
+from vcpp.plan.document import load_plan
+from vcpp.plan.document import PlannerParams
+from vcpp.robot.kinematics import robot_by_name
+from vcpp.planning.tour import greedy_order, greedy_order_reference
+from vcpp.volume.io import read_segmentation
 
 
 def request_for(case: int, tube: str = "r17", **kw) -> PlanRequest:
@@ -204,15 +205,17 @@ def test_plan_files(tmp_path, case6):
     req, prep, results = case6
     res = results["vcpp"]
     files = write_outputs(res, tmp_path)
+    raw = json.loads(files["plan"].read_text())
+    assert raw["format"] == "vcpp-plan" and raw["version"] == 1
     doc = load_plan(files["plan"])
-    assert doc["format"] == "vcpp-plan" and doc["version"] == 1
-    for key in ("coverage", "reachable_fraction", "dist_q", "dist_r3", "planning_time_s", "visits", "voxels"):
-        assert key in doc["metrics"]
-    assert set(doc["timing"]) == {"read_s", "grid_s", "reachability_s", "tour_s", "metrics_s"}
-    assert doc["inputs"]["input"] == req.input and len(doc["robot_to_ras"]) == 4
-    w = doc["waypoints"]
+    assert doc.metrics["visits"] == res.metrics["visits"] == int(np.count_nonzero(doc.visit_mask))
+    assert set(doc.timing) >= {"read_s", "grid_s", "reachability_s", "tour_s", "metrics_s"}
+    assert doc.request.input == req.input and doc.robot_to_ras.shape == (4, 4)
+    assert doc.request == req  # the typed document round-trips the request exactly
+    w = raw["waypoints"]
     assert w[0]["kind"] == "start" and {x["kind"] for x in w} <= {"start", "visit", "via", "final"}
-    assert np.allclose([x["q"] for x in w], res.plan.q)
+    assert np.array_equal(doc.q, res.plan.q) and np.array_equal(doc.tip_ras, res.plan.tip_ras)
+    assert np.array_equal(doc.visited_voxels(), res.plan.voxel[res.plan.visit_mask])
     # the curve holds the tips, in RAS after its LPS file
     kind, pts = read_control_points(files["curve"])
     assert kind == "Curve" and np.allclose(pts, res.plan.tip_ras)
@@ -274,12 +277,11 @@ def test_cli_plan_both(tmp_path):
 
 
 def test_avoided_structure_is_respected_by_every_move_vias_included(tmp_path):
-    from vcpp.grid import VoxelGrid
+    from vcpp.volume.grid import VoxelGrid
 
     """A vessel through the middle of case 3: no backbone point of any waypoint or any sampled
     instant of any move comes within the clearance of it."""
-    from vcpp.entry import transform_points
-    from vcpp.robot import Robot
+    from vcpp.robot.entry import transform_points
 
     src = read_segmentation(PHANTOMS / "case3.seg.nrrd")
     hem = src.mask(src.find("Hematoma"))
@@ -288,7 +290,7 @@ def test_avoided_structure_is_respected_by_every_move_vias_included(tmp_path):
     vessel = np.zeros_like(hem)
     vessel[c[0] - 4:c[0] + 4, :, c[2]] = True  # a 4 mm wide band across one slice
     hem_only = hem & ~vessel
-    from vcpp.volume_io import SegmentOut, write_segmentation
+    from vcpp.volume.io import SegmentOut, write_segmentation
 
     path = tmp_path / "two.seg.nrrd"
     write_segmentation(path, src.ijk_to_ras, [SegmentOut("Hematoma", hem_only), SegmentOut("Vessel", vessel)])
@@ -315,7 +317,7 @@ def test_avoided_structure_is_respected_by_every_move_vias_included(tmp_path):
 
 def test_plain_python_fallback_of_the_greedy_loop_gives_the_same_order():
     """Without numba the same source runs as plain Python: run it so (``py_func``) and compare."""
-    from vcpp import tour
+    from vcpp.planning import tour
 
     if not hasattr(tour._greedy, "py_func"):
         pytest.skip("numba is not installed: the plain Python loop is what runs everywhere")

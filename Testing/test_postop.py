@@ -10,15 +10,16 @@ import numpy as np
 import pytest
 
 from conftest import PHANTOMS, labelmap_of, rotation, sphere, write_nrrd_labelmap
-from vcpp.aspiration import aspirate, tip_path_ras, write_scan
-from vcpp.comparison import compare, read_transform, write_comparison
-from vcpp.grid import VoxelGrid
-from vcpp.markups import read_trajectory
-from vcpp.pipeline import PlanRequest, run_plan
-from vcpp.plan_files import load_plan, write_outputs
-from vcpp.replan import replan
-from vcpp.robot import robot_by_name
-from vcpp.volume_io import SegmentOut, load_hematoma, read_segmentation, write_segmentation
+from vcpp.postop.aspiration import aspirate, tip_path_ras, write_scan
+from vcpp.postop.comparison import compare, read_transform, write_comparison
+from vcpp.volume.grid import VoxelGrid
+from vcpp.volume.markups import read_trajectory
+from vcpp.planning.pipeline import PlanRequest, run_plan
+from vcpp.outputs.files import write_outputs
+from vcpp.plan.document import load_plan
+from vcpp.postop.replan import replan
+from vcpp.robot.kinematics import robot_by_name
+from vcpp.volume.io import SegmentOut, load_hematoma, read_segmentation, write_segmentation
 
 
 def lens_ml(R: float, r: float, d: float) -> float:
@@ -110,7 +111,7 @@ def procedure(tmp_path_factory):
     res = run_plan(PlanRequest(str(PHANTOMS / "case7.seg.nrrd"), tuple(e), tuple(t), robot=robot_by_name("r17")))
     plan_path = write_outputs(res, tmp, picture=False)["plan"]
     doc = load_plan(plan_path)
-    mid = len(doc["waypoints"]) // 4
+    mid = len(doc) // 4
     pre = load_hematoma(PHANTOMS / "case7.seg.nrrd")
     post = aspirate(pre.grid, tip_path_ras(doc, mid), 2.0)
     write_scan(tmp / "post.seg.nrrd", post)
@@ -135,7 +136,7 @@ def test_aspiration_removes_a_sphere_around_the_tip_path(procedure):
 
 def test_replan_from_mid_plan_covers_only_the_residual_and_starts_there(procedure):
     tmp, doc, mid, pre, post = procedure
-    q_mid = np.array(doc["waypoints"][mid]["q"])
+    q_mid = doc.q[mid].copy()
     rr = replan(doc, tmp / "post.seg.nrrd", q_mid)
     assert rr.status == "planned"
     p = rr.result.plan
@@ -155,10 +156,10 @@ def test_replan_from_mid_plan_covers_only_the_residual_and_starts_there(procedur
 def test_empty_residual_is_nothing_left_to_plan(procedure, tmp_path):
     tmp, doc, mid, pre, post = procedure
     write_segmentation(tmp_path / "empty.seg.nrrd", pre.grid.ijk_to_ras, [SegmentOut("Hematoma", np.zeros(pre.grid.shape, bool))])
-    rr = replan(doc, tmp_path / "empty.seg.nrrd", np.array(doc["waypoints"][mid]["q"]))
+    rr = replan(doc, tmp_path / "empty.seg.nrrd", doc.q[mid].copy())
     assert rr.status == "nothing-left" and "nothing left to plan" in rr.message
     r = subprocess.run([sys.executable, "-m", "vcpp", "replan", "--post", str(tmp_path / "empty.seg.nrrd"), "--plan",
-                        str(tmp / "plan.json"), "--q=" + ",".join(map(str, doc["waypoints"][mid]["q"])), "--out",
+                        str(tmp / "plan.json"), "--q=" + ",".join(map(str, doc.q[mid])), "--out",
                         str(tmp_path / "o")], capture_output=True, text=True)
     assert r.returncode == 0 and "nothing left to plan" in r.stdout
 

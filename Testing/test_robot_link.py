@@ -16,13 +16,13 @@ import pytest
 
 from conftest import PHANTOMS
 from vcpp import VCPPError
-from vcpp.igtl import StringMessage
-from vcpp.markups import read_trajectory
-from vcpp.pipeline import PlanRequest, run_plan
-from vcpp.plan_files import write_outputs
-from vcpp.robot import robot_by_name
-from vcpp.robot_link import PlanExecution
-from vcpp.robot_protocol import Connection
+from vcpp.link.igtl import StringMessage
+from vcpp.volume.markups import read_trajectory
+from vcpp.planning.pipeline import PlanRequest, run_plan
+from vcpp.outputs.files import write_outputs
+from vcpp.robot.kinematics import robot_by_name
+from vcpp.link.execution import PlanExecution
+from vcpp.link.protocol import Connection
 
 
 @pytest.fixture(scope="module")
@@ -92,8 +92,8 @@ def test_whole_plan_executed_once_in_order(plan_file, controller, tmp_path):
     assert report.outcome == "done" and report.reached == n
     assert_each_once_in_order(ctl, n)
     # the joints the controller ended at are the plan's last configuration
-    doc = json.loads(Path(plan_file).read_text())
-    assert np.allclose(ctl.events("reached")[-1]["q"], doc["waypoints"][-1]["q"])
+    last_q = json.loads(Path(plan_file).read_text())["waypoints"][-1]["q"]
+    assert np.allclose(ctl.events("reached")[-1]["q"], last_q)
     journal = [json.loads(x) for x in (tmp_path / "j.jsonl").read_text().splitlines()]
     assert [j["index"] for j in journal if j["event"] == "reached"] == list(range(n))
     assert journal[-1]["event"] == "done"

@@ -9,14 +9,13 @@ import signal
 import subprocess
 import sys
 import time
-from pathlib import Path
 
 import numpy as np
 import pytest
 
 from conftest import PHANTOMS
-from vcpp.pipeline import PlanRequest, run_plan
-from vcpp.planner import PlannerParams
+from vcpp.planning.pipeline import PlanRequest, run_plan
+from vcpp.plan.document import PlannerParams
 from vcpp.study import read_rows, run_study, select_tube, tube_robot
 
 TIMING = {"planning_time_s"}
@@ -137,7 +136,7 @@ def test_failed_runs_are_recorded_and_the_study_goes_on(cases, tmp_path, monkeyp
 
 
 def test_tube_selection_recommends_largest_coverage_then_shortest_path():
-    from vcpp.markups import read_trajectory
+    from vcpp.volume.markups import read_trajectory
 
     e, t = read_trajectory(PHANTOMS / "case7.trajectory.mrk.json")
     req = PlanRequest(str(PHANTOMS / "case7.seg.nrrd"), tuple(e), tuple(t))

@@ -12,10 +12,10 @@ import pytest
 
 from conftest import PHANTOMS, ellipsoid, labelmap_of, rotation, sphere, write_nrrd_labelmap
 from vcpp import VCPPError
-from vcpp.grid import LabelImage, VoxelGrid, resample_isotropic
-from vcpp.margin import apply_margin
-from vcpp.phantoms import PAPER_VOLUMES_ML, make_phantom
-from vcpp.volume_io import SegmentOut, load_hematoma, read_segmentation, write_segmentation
+from vcpp.volume.grid import LabelImage, VoxelGrid, resample_isotropic
+from vcpp.volume.margin import apply_margin
+from vcpp.volume.phantoms import PAPER_VOLUMES_ML, make_phantom
+from vcpp.volume.io import SegmentOut, load_hematoma, read_segmentation, write_segmentation
 
 OBLIQUE = rotation(0.3, -0.2, 0.5)
 LEFT_HANDED = OBLIQUE @ np.diag([1.0, 1.0, -1.0])
@@ -364,7 +364,7 @@ def test_cli_phantom_writes_a_case_of_the_requested_volume(tmp_path):
     assert r.returncode == 0, r.stderr
     info = json.loads(run_cli("info", tmp_path / "p.seg.nrrd", "--json").stdout)
     assert abs(info["source_volume_ml"] / 25 - 1) < 0.02
-    from vcpp.markups import read_trajectory
+    from vcpp.volume.markups import read_trajectory
 
     e, t = read_trajectory(tmp_path / "p.trajectory.mrk.json")
     assert np.linalg.norm(np.array(info["centroid_ras"]) - t) < 1.0  # the target is the centroid

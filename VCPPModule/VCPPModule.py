@@ -14,7 +14,6 @@ from typing import Annotated
 
 import qt
 import slicer
-import vtk
 from slicer.parameterNodeWrapper import Choice, WithinRange, parameterNodeWrapper
 from slicer.ScriptedLoadableModule import (ScriptedLoadableModule, ScriptedLoadableModuleLogic,
                                            ScriptedLoadableModuleTest, ScriptedLoadableModuleWidget)
@@ -237,9 +236,9 @@ class VCPPModuleLogic(ScriptedLoadableModuleLogic):
 
     def _request(self, p, hematoma=None):
         import vcpp_mrml as mm
-        from vcpp.pipeline import PlanRequest
-        from vcpp.planner import PlannerParams
-        from vcpp.robot import robot_by_name, robot_with_radius
+        from vcpp.planning.pipeline import PlanRequest
+        from vcpp.plan.document import PlannerParams
+        from vcpp.robot.kinematics import robot_by_name, robot_with_radius
 
         entry, target = mm.line_points(p.trajectory)
         robot = robot_with_radius(p.radius) if p.tube == "custom" else robot_by_name(p.tube)
@@ -254,8 +253,8 @@ class VCPPModuleLogic(ScriptedLoadableModuleLogic):
         return mm.segment_to_hematoma(p.segmentation, segment_id, p.voxelSize)
 
     def plan(self, p, segment_id):
-        from vcpp.pipeline import plan_prepared, prepare
-        from vcpp.plan_files import write_outputs
+        from vcpp.planning.pipeline import plan_prepared, prepare
+        from vcpp.outputs.files import write_outputs
         import vcpp_mrml as mm
 
         request = self._request(p)
@@ -269,7 +268,7 @@ class VCPPModuleLogic(ScriptedLoadableModuleLogic):
 
     def surveyTubes(self, p, segment_id):
         """Reachability, coverage and tip path per tube of the set (vcpp.study.select_tube)."""
-        from vcpp.robot import SIMULATION_SET
+        from vcpp.robot.kinematics import SIMULATION_SET
         from vcpp.study import select_tube
 
         rows, best = select_tube(self._request(p), list(SIMULATION_SET) + ["paper-physical"],
@@ -297,7 +296,7 @@ class VCPPModuleLogic(ScriptedLoadableModuleLogic):
         model.SetAndObservePolyData(mm.tube_polydata(ws.robot, ws.robot_to_ras, np.asarray(q)))
 
     def startExecution(self, p):
-        from vcpp.robot_link import PlanExecution
+        from vcpp.link.execution import PlanExecution
 
         if not self.lastPlanPath:
             raise ValueError("plan first")
@@ -310,7 +309,7 @@ class VCPPModuleLogic(ScriptedLoadableModuleLogic):
     def _segment_file(self, segmentation_node, segment_id, name: str) -> str:
         """A segment as a .seg.nrrd the Logic reads (through our writer: the segment's own geometry)."""
         import vcpp_mrml as mm
-        from vcpp.volume_io import SegmentOut, write_segmentation
+        from vcpp.volume.io import SegmentOut, write_segmentation
 
         image = mm.segment_label_image(segmentation_node, segment_id)
         path = os.path.join(slicer.app.temporaryPath, "VCPP", f"{name}.seg.nrrd")
@@ -322,7 +321,7 @@ class VCPPModuleLogic(ScriptedLoadableModuleLogic):
         import json
 
         import vcpp_mrml as mm
-        from vcpp.comparison import compare
+        from vcpp.postop.comparison import compare
 
         if self.lastPlanPath is None:
             raise ValueError("plan first: the comparison is on the plan's grid")
@@ -341,7 +340,7 @@ class VCPPModuleLogic(ScriptedLoadableModuleLogic):
         import numpy as np
 
         import vcpp_mrml as mm
-        from vcpp.replan import current_q_from_journal, replan
+        from vcpp.postop.replan import current_q_from_journal, replan
 
         doc = json.load(open(self.lastPlanPath))
         journal = os.path.join(slicer.app.temporaryPath, "VCPP", "journal.jsonl")
@@ -365,8 +364,8 @@ class VCPPModuleTest(ScriptedLoadableModuleTest):
     def test_plan_compare_replan(self):
         import numpy as np
 
-        from vcpp.aspiration import aspirate, tip_path_ras, write_scan
-        from vcpp.markups import read_trajectory
+        from vcpp.postop.aspiration import aspirate, tip_path_ras, write_scan
+        from vcpp.volume.markups import read_trajectory
 
         phantoms = resource("Phantoms")
         seg = slicer.util.loadSegmentation(os.path.join(phantoms, "case7.seg.nrrd"))

@@ -1,7 +1,7 @@
 """MRML <-> VCPP Logic conversions, importable without Qt (tested on slicer-core in CI).
 
 Everything the Slicer module shows or reads passes through here: a segment
-becomes a :class:`vcpp.grid.LabelImage` in ``[i, j, k]`` order with its
+becomes a :class:`vcpp.volume.grid.LabelImage` in ``[i, j, k]`` order with its
 IJK->RAS matrix (Slicer's arrays are ``[k, j, i]``); a markups line becomes
 entry and target points; a plan becomes a markups curve, segments, a tube
 model and a table; a comparison becomes segments. Nodes are reused by name,
@@ -13,8 +13,8 @@ from __future__ import annotations
 import numpy as np
 
 from vcpp.errors import VCPPError
-from vcpp.grid import LabelImage, resample_isotropic, select_component
-from vcpp.volume_io import LoadedVolume
+from vcpp.volume.grid import LabelImage, resample_isotropic, select_component
+from vcpp.volume.io import LoadedVolume
 
 
 def _slicer():
@@ -82,7 +82,7 @@ def segment_label_image(segmentation_node, segment_id: str) -> LabelImage:
 
 def segment_to_hematoma(segmentation_node, segment_id: str, voxel_size: float = 1.0,
                         component: str | int = "largest") -> LoadedVolume:
-    """The planner's input from a segment, as :func:`vcpp.volume_io.load_hematoma` gives it from a file."""
+    """The planner's input from a segment, as :func:`vcpp.volume.io.load_hematoma` gives it from a file."""
     image = segment_label_image(segmentation_node, segment_id)
     source_ml = float(image.data.sum() * abs(np.linalg.det(image.ijk_to_ras[:3, :3])) / 1000)
     grid, warnings = select_component(resample_isotropic(image, 1, voxel_size), component)
@@ -172,7 +172,7 @@ def tube_polydata(robot, robot_to_ras: np.ndarray, q: np.ndarray, radius_mm: flo
     from vtkmodules.vtkCommonDataModel import vtkCellArray, vtkPolyData, vtkPolyLine
     from vtkmodules.vtkFiltersCore import vtkTubeFilter
 
-    from vcpp.entry import transform_points
+    from vcpp.robot.entry import transform_points
 
     p = transform_points(robot_to_ras, robot.backbone(np.asarray(q, float), step=0.5))
     pts = vtkPoints()
@@ -195,8 +195,8 @@ def tube_polydata(robot, robot_to_ras: np.ndarray, q: np.ndarray, radius_mm: flo
 
 
 def show_plan(scene, result, waypoint: int = -1, prefix: str = "VCPP") -> dict:
-    """Curve, coverage segments, tube model and metrics table of a :class:`vcpp.pipeline.PlanResult`."""
-    from vcpp.plan_files import coverage_segments
+    """Curve, coverage segments, tube model and metrics table of a :class:`vcpp.planning.pipeline.PlanResult`."""
+    from vcpp.outputs.files import coverage_segments
 
     ws = result.prepared.workspace
     curve = get_or_add(scene, "vtkMRMLMarkupsCurveNode", f"{prefix} path")

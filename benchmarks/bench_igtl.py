@@ -22,9 +22,9 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_planning import machine  # noqa: E402
 
-from vcpp.igtl import MessageReader, NDArrayMessage, StatusMessage, StringMessage, TransformMessage, encode  # noqa: E402
-from vcpp.robot import robot_by_name  # noqa: E402
-from vcpp.robot_link import PlanExecution  # noqa: E402
+from vcpp.link.igtl import MessageReader, NDArrayMessage, StatusMessage, StringMessage, TransformMessage, encode  # noqa: E402
+from vcpp.robot.kinematics import robot_by_name  # noqa: E402
+from vcpp.link.execution import PlanExecution  # noqa: E402
 
 
 def codec_rates(n: int = 20000) -> list[tuple[str, float, float]]:

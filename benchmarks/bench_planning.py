@@ -15,7 +15,6 @@ import os
 import platform
 import sys
 import tempfile
-import time
 from pathlib import Path
 
 import numpy as np
@@ -23,10 +22,10 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from transcription import transcription_plan  # noqa: E402
 
-from vcpp.phantoms import make_phantom, write_phantom  # noqa: E402
-from vcpp.pipeline import PlanRequest, plan_prepared, prepare  # noqa: E402
-from vcpp.planner import PlannerParams  # noqa: E402
-from vcpp.robot import robot_by_name  # noqa: E402
+from vcpp.volume.phantoms import make_phantom, write_phantom  # noqa: E402
+from vcpp.planning.pipeline import PlanRequest, plan_prepared, prepare  # noqa: E402
+from vcpp.plan.document import PlannerParams  # noqa: E402
+from vcpp.robot.kinematics import robot_by_name  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -56,7 +55,7 @@ def main() -> None:
     print(f"machine: {machine()}")
     cases = []
     tmp = Path(tempfile.mkdtemp())
-    from vcpp.markups import read_trajectory
+    from vcpp.volume.markups import read_trajectory
 
     for name in ("case7", "case5", "case3", "case1"):
         e, t = read_trajectory(ROOT / "Resources" / "Phantoms" / f"{name}.trajectory.mrk.json")

@@ -3,7 +3,7 @@
 Per step it evaluates the cost over every unvisited voxel of the shell, takes
 the least (ties to the seeded priority, as VCPP does), and checks the move with
 the numpy tube-inside check; reachability uses the numpy check too. It makes
-the same plan as :mod:`vcpp.planner` (the benchmark asserts that) and exists
+the same plan as :mod:`vcpp.planning.wavefront` (the benchmark asserts that) and exists
 only to measure how much faster the library is.
 """
 
@@ -13,12 +13,12 @@ import time
 
 import numpy as np
 
-from vcpp.pipeline import PlanRequest
-from vcpp.planner import _eroded
-from vcpp.reachability import build_workspace
-from vcpp.entry import EntryFrame, transform_points
-from vcpp.margin import apply_margin
-from vcpp.volume_io import load_hematoma
+from vcpp.planning.pipeline import PlanRequest
+from vcpp.planning.wavefront import shell_width_mm
+from vcpp.planning.workspace import build_workspace
+from vcpp.robot.entry import EntryFrame, transform_points
+from vcpp.volume.margin import apply_margin
+from vcpp.volume.io import load_hematoma
 
 
 def numpy_motion_ok(ws, qa, qb) -> bool:
@@ -47,8 +47,7 @@ def transcription_plan(request: PlanRequest) -> dict:
     t3 = time.perf_counter()
     # the greedy loop
     c = ws.hematoma.centroid_ras()
-    surf = ws.hematoma.ijk_to_ras_points(np.argwhere(ws.hematoma.mask & ~_eroded(ws.hematoma.mask)))
-    width = np.ceil(np.linalg.norm(surf - c, axis=1).max()) / request.params.shells
+    width = shell_width_mm(ws, request.params.shells)
     start = int(np.argmin(np.linalg.norm(tips - c, axis=1)))
     shell = np.minimum((np.linalg.norm(tips - tips[start], axis=1) / width).astype(int), request.params.shells - 1)
     prio = np.random.default_rng(request.params.seed).permutation(len(cand))

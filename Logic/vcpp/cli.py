@@ -1,4 +1,5 @@
-"""The ``vcpp`` command line.
+"""The ``vcpp`` command line: argument parsing and printing only; the work is done by the
+library (:mod:`vcpp.workflows`, :mod:`vcpp.planning.pipeline`, :mod:`vcpp.postop`, ...).
 
 Every user error ends with one line ``vcpp: error: ...`` and exit code 2; no
 traceback, and no partial output file (all writers are atomic).
@@ -14,10 +15,17 @@ from pathlib import Path
 
 import numpy as np
 
-from . import __version__
+from . import __version__, defaults
 from .errors import VCPPError
+from .planning.registry import planner_names, planner_summary
 
-PHANTOM_DIR = Path(__file__).resolve().parents[2] / "Resources" / "Phantoms"
+EXIT_CODES = """exit codes:
+  0    done
+  1    some runs of a batch failed (see their rows)
+  2    bad input or an impossible request: the message says what to change; nothing was written
+  3    execute: the robot refused or the link failed (the robot is halted; see the message)
+  130  interrupted (Ctrl-C): the robot was sent STOP (or EMERGENCY with --emergency)
+"""
 
 
 def _triple(text: str) -> tuple[float, float, float]:
@@ -34,11 +42,11 @@ def _add_input(p: argparse.ArgumentParser) -> None:
     p.add_argument("input", help="hematoma: .seg.nrrd, .nrrd/.nhdr labelmap, .nii/.nii.gz, or .stl/.ply/.obj/.vtk/.vtp")
     p.add_argument("--segment", help="segment name or ID (Slicer .seg.nrrd)")
     p.add_argument("--label", type=int, help="label value (labelmaps)")
-    p.add_argument("--component", default="largest", help="disconnected pieces: largest (default), all, or a piece number")
-    p.add_argument("--voxel-size", type=float, default=1.0, help="isotropic voxel size in mm (default 1, the paper's)")
-    p.add_argument("--margin", type=float, default=5.0, help="safety margin in mm (default 5, the paper's)")
-    p.add_argument("--margin-method", choices=["distance", "centroid"], default="distance",
-                   help="distance-transform erosion (default) or the paper's centroid shrink, Eq. (1)")
+    p.add_argument("--component", default="largest", help="disconnected pieces: largest, all, or a piece number")
+    p.add_argument("--voxel-size", type=float, default=defaults.VOXEL_SIZE_MM, help="isotropic voxel size in mm (the paper's 1)")
+    p.add_argument("--margin", type=float, default=defaults.MARGIN_MM, help="safety margin from the wall in mm (the paper's 5)")
+    p.add_argument("--margin-method", choices=["distance", "centroid"], default=defaults.MARGIN_METHOD,
+                   help="distance-transform erosion, or the paper's centroid shrink, Eq. (1)")
 
 
 def _add_robot(p: argparse.ArgumentParser) -> None:
@@ -46,27 +54,23 @@ def _add_robot(p: argparse.ArgumentParser) -> None:
     p.add_argument("--target", type=_triple, help="a target point along the trajectory, R,A,S mm")
     p.add_argument("--trajectory", help="a Slicer markups line (.mrk.json): entry, target (instead of --entry/--target)")
     p.add_argument("--radius", type=float, help="curved tube radius in mm (Lc = r*pi, Ls1 = Ls2 = 160)")
-    p.add_argument("--tube", help="a named tube: paper-physical, r17, r19, r21, r23 (default r17)")
+    p.add_argument("--tube", help=f"a named tube: paper-physical, r17, r19, r21, r23 (default: {defaults.TUBE})")
     p.add_argument("--standoff", type=float, default=0.0, help="front plate to entry point distance in mm")
     p.add_argument("--body", choices=["hematoma", "shrunk"], default="hematoma",
-                   help="volume the tube body must stay in (default the hematoma; tips always in the shrunk one)")
+                   help="volume the tube body must stay in (tips are always in the shrunk one)")
     p.add_argument("--avoid", action="append", default=[], help="segment of the same file to avoid (repeatable)")
     p.add_argument("--avoid-file", action="append", default=[], help="a labelmap file of a structure to avoid (repeatable)")
-    p.add_argument("--clearance", type=float, default=1.0, help="clearance from avoided structures in mm (default 1)")
+    p.add_argument("--clearance", type=float, default=defaults.CLEARANCE_MM, help="clearance from avoided structures in mm")
 
 
 def _robot(args):
-    from .robot import robot_by_name, robot_with_radius
+    from .robot.kinematics import resolve_robot
 
-    if args.radius is not None and args.tube:
-        raise VCPPError("give either --radius or --tube, not both")
-    if args.radius is not None:
-        return robot_with_radius(args.radius)
-    return robot_by_name(args.tube or "r17")
+    return resolve_robot(args.tube, args.radius)
 
 
 def _trajectory(args, required: bool = True):
-    from .markups import read_trajectory
+    from .volume.markups import read_trajectory
 
     if args.trajectory:
         if args.entry or args.target:
@@ -80,9 +84,8 @@ def _trajectory(args, required: bool = True):
     return args.entry, args.target
 
 
-def _request(args, planner: str = "vcpp"):
-    from .pipeline import PlanRequest
-    from .planner import PlannerParams
+def _request(args, planner: str = defaults.PLANNER):
+    from .plan.document import PlannerParams, PlanRequest
 
     entry, target = _trajectory(args)
     params = PlannerParams(planner=planner, weights=tuple(args.weights), shells=args.shells, jump_mm=args.jump,
@@ -98,8 +101,8 @@ def _request(args, planner: str = "vcpp"):
 
 # ---------------------------------------------------------------- info -----
 def cmd_info(args) -> int:
-    from .margin import apply_margin
-    from .volume_io import load_hematoma
+    from .volume.margin import apply_margin
+    from .volume.io import load_hematoma
 
     lv = load_hematoma(args.input, args.segment, args.label, args.voxel_size, args.component)
     mr = apply_margin(lv.grid, args.margin, args.margin_method)
@@ -127,15 +130,15 @@ def cmd_info(args) -> int:
     }
     traj = _trajectory(args, required=False)
     if traj is not None:
-        from .entry import EntryFrame
-        from .reachability import build_workspace, compute_reachability
-        from .pipeline import PlanRequest, load_obstacles
+        from .plan.document import PlanRequest
+        from .planning.pipeline import prepare
 
-        req = PlanRequest(args.input, traj[0], traj[1], segment=args.segment, voxel_size=args.voxel_size,
-                          avoid=args.avoid, avoid_files=args.avoid_file, clearance_mm=args.clearance)
-        ws = build_workspace(g, mr, _robot(args), EntryFrame.from_points(*traj, args.standoff), args.body,
-                             load_obstacles(req))
-        reach = compute_reachability(ws)
+        req = PlanRequest(args.input, traj[0], traj[1], robot=_robot(args), segment=args.segment, label=args.label,
+                          component=args.component, voxel_size=args.voxel_size, margin_mm=args.margin,
+                          margin_method=args.margin_method, body=args.body, standoff=args.standoff, avoid=args.avoid,
+                          avoid_files=args.avoid_file, clearance_mm=args.clearance)
+        prep = prepare(req, hematoma=lv)
+        ws, reach = prep.workspace, prep.reach
         info.update(
             reachable_fraction=reach.fraction,
             reachable_voxels=reach.reachable_voxels,
@@ -166,7 +169,7 @@ def cmd_info(args) -> int:
 
 # -------------------------------------------------------------- phantom ----
 def cmd_phantom(args) -> int:
-    from .phantoms import make_phantom, write_phantom
+    from .volume.phantoms import make_phantom, write_phantom
 
     ph = make_phantom(args.volume, args.seed)
     seg, traj = write_phantom(ph, args.out, args.name)
@@ -203,38 +206,40 @@ def print_metrics(results: list, names: list[str]) -> None:
                   f"clinical target of {r.metrics['residual_target_ml']:g} ml")
 
 
+def _planners(text: str) -> list[str]:
+    """``both`` (vcpp and layered), ``all``, or a comma-separated list of registered planners."""
+    from .planning.registry import check_planner_name
+
+    if text == "both":
+        return ["vcpp", "layered"]
+    if text == "all":
+        return list(planner_names())
+    names = [n.strip() for n in text.split(",") if n.strip()]
+    if not names:
+        raise VCPPError(f"name at least one planner: {', '.join(planner_names())}")
+    return [check_planner_name(n) for n in names]
+
+
 def cmd_plan(args) -> int:
-    from .pipeline import plan_prepared, prepare
-    from .plan_files import write_outputs
-    from .planner import PlannerParams
-    from .render import plot_plans
+    from .workflows import plan_and_write
 
-    from .checks import warm_up
-
-    planners = ["vcpp", "layered"] if args.planner == "both" else [args.planner]
+    planners = _planners(args.planner)
     request = _request(args, planners[0])
-    warm_up()  # load the compiled kernels before the clock starts
-    prep = prepare(request)
-    results = []
-    for name in planners:
-        params = PlannerParams(**{**request.params.__dict__, "planner": name})
-        results.append(plan_prepared(request, prep, params))
+    made = plan_and_write(request, planners, args.out, tube_at=args.tube_at)
+    results = made.results
     for w in results[0].warnings:
         print(f"warning: {w}", file=sys.stderr)
-    out = Path(args.out)
-    for r in results:
-        prefix = f"{r.plan.params.planner}_" if len(results) > 1 else ""
-        files = write_outputs(r, out, tube_at=args.tube_at, picture=len(results) == 1, prefix=prefix)
+    for r, files in zip(results, made.files):
         for note in r.plan.notes:
             print(f"note ({r.plan.params.planner}): {note}")
         print(f"wrote {', '.join(str(f) for f in files.values())}")
-    if len(results) > 1:
-        plot_plans(out / "planners.png", results, titles=planners)
-        print(f"wrote {out / 'planners.png'}")
+    if made.overview_picture:
+        print(f"wrote {made.overview_picture}")
     print_metrics(results, planners)
-    if len(results) == 2:
-        ratio = results[0].metrics["dist_q"] / results[1].metrics["dist_q"] if results[1].metrics["dist_q"] else float("nan")
-        print(f"distQ ratio VCPP / layered: {ratio:.3f}")
+    names = [r.plan.params.planner for r in results]
+    if "vcpp" in names and "layered" in names:
+        a, b = (results[names.index(n)].metrics["dist_q"] for n in ("vcpp", "layered"))
+        print(f"distQ ratio VCPP / layered: {a / b if b else float('nan'):.3f}")
     return 0
 
 
@@ -245,67 +250,60 @@ def cmd_compare_planners(args) -> int:
 
 # ----------------------------------------------------------------- demo ----
 def cmd_demo(args) -> int:
-    from .margin import apply_margin
-    from .markups import read_trajectory
-    from .plan_files import write_outputs
-    from .volume_io import load_hematoma
+    from .plan.document import PlannerParams, PlanRequest
+    from .postop.comparison import format_report
+    from .robot.kinematics import resolve_robot
+    from .volume.markups import read_trajectory
+    from .volume.phantoms import shipped_phantoms_dir
+    from .workflows import plan_and_write, simulated_round
 
-    case = PHANTOM_DIR / f"{args.case}.seg.nrrd"
+    folder = shipped_phantoms_dir()
+    case = folder / f"{args.case}.seg.nrrd"
     if not case.exists():
-        raise VCPPError(f"demo case {case} is missing: reinstall VCPP from its source tree")
-    entry, target = read_trajectory(PHANTOM_DIR / f"{args.case}.trajectory.mrk.json")
+        raise VCPPError(f"demo case {args.case} is not shipped: choose one of case1 .. case7")
+    entry, target = read_trajectory(folder / f"{args.case}.trajectory.mrk.json")
     out = Path(args.out)
     print(f"VCPP demo on the shipped phantom {case.name}; results go to {out.resolve()}")
-    lv = load_hematoma(case)
-    mr = apply_margin(lv.grid, 5.0)
-    print(f"hematoma {lv.grid.volume_ml:.2f} ml ({lv.grid.voxels} voxels of 1 mm), source {lv.source_volume_ml:.2f} ml;"
-          f" after the 5 mm margin {mr.volume_after_ml:.2f} ml ({mr.grid.voxels} voxels, {mr.components} piece(s))")
-    ns = argparse.Namespace(
-        input=str(case), segment=None, label=None, component="largest", voxel_size=1.0, margin=5.0,
-        margin_method="distance", entry=tuple(entry), target=tuple(target), trajectory=None, radius=None,
-        tube=args.tube, standoff=0.0, body="hematoma", avoid=[], avoid_file=[], clearance=1.0, weights=[0.7, 0.15, 0.15],
-        shells=10, jump=15.0, seed=args.seed, start=None, final=None, aspiration_radius=2.0, planner="both",
-        out=str(out), tube_at=None,
-    )
-    rc = cmd_plan(ns)
-    if rc:
-        return rc
+    request = PlanRequest(str(case), tuple(entry), tuple(target), robot=resolve_robot(args.tube),
+                          params=PlannerParams(seed=args.seed))
+    planners = ["vcpp", "layered"]
+    made = plan_and_write(request, planners, out)
+    prep = made.results[0].prepared
+    lv, mr = prep.loaded, prep.margin
+    print(f"hematoma {lv.grid.volume_ml:.2f} ml ({lv.grid.voxels} voxels of {lv.grid.voxel_size:g} mm), source "
+          f"{lv.source_volume_ml:.2f} ml; after the {request.margin_mm:g} mm margin {mr.volume_after_ml:.2f} ml "
+          f"({mr.grid.voxels} voxels, {mr.components} piece(s))")
+    for files in made.files:
+        print(f"wrote {', '.join(str(f) for f in files.values())}")
+    print(f"wrote {made.overview_picture}")
+    print_metrics(made.results, planners)
+    a, b = (r.metrics["dist_q"] for r in made.results)
+    print(f"distQ ratio VCPP / layered: {a / b if b else float('nan'):.3f}")
     # the loop after the new CT: simulated aspiration of the VCPP plan, stopped a quarter of the way
-    from .aspiration import aspirate, tip_path_ras, write_scan
-    from .comparison import compare, format_report, write_comparison
-    from .plan_files import load_plan
-    from .replan import replan
-
-    doc = load_plan(out / "vcpp_plan.json")
-    upto = int(0.25 * (len(doc["waypoints"]) - 1))
-    post_path = out / "post_op.seg.nrrd"
-    write_scan(post_path, aspirate(lv.grid, tip_path_ras(doc, upto), 2.0))
-    print(f"\nsimulated procedure: 2 mm aspiration along the tip path up to waypoint {upto}, "
-          f"post-op scan on an oblique grid: {post_path}")
-    cmp = compare(case, post_path, doc)
-    write_comparison(cmp, out)
+    loop = simulated_round(made.files[0]["plan"], out, stop_fraction=0.25, radius_mm=request.aspiration_radius_mm)
+    print(f"\nsimulated procedure: {request.aspiration_radius_mm:g} mm aspiration along the tip path up to waypoint "
+          f"{loop.upto}, post-op scan on an oblique grid: {loop.post_path}")
     print("Table I style report (pre vs simulated post-op):")
-    print(format_report(cmp.report()))
-    rr = replan(doc, post_path, np.array(doc["waypoints"][upto]["q"]))
+    print(format_report(loop.comparison.report()))
+    rr = loop.replan
     print(rr.message)
     if rr.status == "planned":
-        files = write_outputs(rr.result, out, prefix="replan_", picture=True)
         ch = rr.changes
-        print(f"re-plan from waypoint {upto}: {ch['new_waypoints']} waypoints, tip path {ch['new_dist_r3_mm']:.0f} mm, "
-              f"reachable {100 * ch['reachable_fraction_of_residual']:.1f} % of the residual; wrote {files['plan']}")
+        print(f"re-plan from waypoint {loop.upto}: {ch['new_waypoints']} waypoints, tip path {ch['new_dist_r3_mm']:.0f} mm, "
+              f"reachable {100 * ch['reachable_fraction_of_residual']:.1f} % of the residual; wrote {loop.replan_files['plan']}")
     return 0
 
 
 # ----------------------------------------------- compare, simulate, replan --
 def _transform(args):
-    from .comparison import read_transform
+    from .postop.comparison import read_transform
 
     return read_transform(args.transform) if getattr(args, "transform", None) else None
 
 
 def cmd_compare(args) -> int:
-    from .comparison import compare, format_report, write_comparison
-    from .plan_files import load_plan
+    from .plan.document import load_plan
+    from .postop.comparison import compare, format_report, write_comparison
 
     doc = load_plan(args.plan) if args.plan else None
     cmp = compare(args.pre, args.post, doc, _transform(args), args.segment, args.post_segment, args.label,
@@ -317,14 +315,13 @@ def cmd_compare(args) -> int:
 
 
 def cmd_simulate(args) -> int:
-    from .aspiration import aspirate, tip_path_ras, write_scan
-    from .plan_files import load_plan
-    from .volume_io import load_hematoma
+    from .plan.document import load_plan
+    from .postop.aspiration import aspirate, tip_path_ras, write_scan
+    from .volume.io import load_hematoma
 
     doc = load_plan(args.plan)
-    inp = doc["inputs"]
-    pre = load_hematoma(inp["input"], inp.get("segment"), inp.get("label"), float(inp.get("voxel_size_mm", 1.0)),
-                        inp.get("component") or "largest")
+    req = doc.request
+    pre = load_hematoma(req.input, req.segment, req.label, req.voxel_size, req.component)
     post = aspirate(pre.grid, tip_path_ras(doc, args.upto), args.radius)
     write_scan(args.out, post, oblique=not args.same_grid)
     print(f"simulated aspiration (radius {args.radius:g} mm) of {pre.grid.volume_ml:.2f} ml: {post.volume_ml:.2f} ml "
@@ -333,8 +330,10 @@ def cmd_simulate(args) -> int:
 
 
 def cmd_replan(args) -> int:
-    from .plan_files import load_plan, write_outputs
-    from .replan import current_q_from_journal, replan
+    from .outputs.files import write_outputs
+    from .plan.document import load_plan
+    from .planning.pipeline import warm_up
+    from .postop.replan import current_q_from_journal, replan
 
     doc = load_plan(args.plan)
     if args.q is not None and args.journal:
@@ -345,8 +344,6 @@ def cmd_replan(args) -> int:
         q = current_q_from_journal(args.journal, doc)
     else:
         raise VCPPError("where is the robot? give --journal (the execution journal) or --q BETA1,BETA2,ALPHA")
-    from .checks import warm_up
-
     warm_up()
     rr = replan(doc, args.post, q, args.segment, args.label, _transform(args), args.body)
     print(rr.message)
@@ -371,10 +368,7 @@ def cmd_study(args) -> int:
 
     cases = find_cases(args.cases)
     tubes = parse_tubes(args.radii)
-    planners = [p.strip() for p in args.planners.split(",") if p.strip()]
-    for p in planners:
-        if p not in ("vcpp", "layered"):
-            raise VCPPError(f"unknown planner '{p}': use vcpp and/or layered")
+    planners = _planners(args.planners)
     t0 = time.perf_counter()
     rows = run_study(cases, args.out, args.entries, tubes, planners, args.seed, args.margin, args.voxel_size,
                      args.workers, args.scheduler)
@@ -390,9 +384,9 @@ def cmd_study(args) -> int:
 
 
 def cmd_tubes(args) -> int:
-    from .pipeline import PlanRequest
+    from .plan.document import PlanRequest
+    from .planning.pipeline import warm_up
     from .study import parse_tubes, select_tube
-    from .checks import warm_up
 
     entry, target = _trajectory(args)
     warm_up()
@@ -409,7 +403,7 @@ def cmd_tubes(args) -> int:
 
 # -------------------------------------------------------------- execute ----
 def cmd_execute(args) -> int:
-    from .robot_link import PlanExecution, format_progress
+    from .link.execution import PlanExecution, format_progress
 
     def show(ev):
         if ev.kind == "reached":
@@ -435,146 +429,172 @@ def cmd_execute(args) -> int:
 
 
 def cmd_controller(args) -> int:
-    from .controller import Faults, run_controller
-    from .robot import robot_by_name, robot_with_radius
+    from .link.controller import Faults, run_controller
+    from .robot.kinematics import resolve_robot
 
-    robot = robot_with_radius(args.radius) if args.radius else robot_by_name(args.tube)
+    robot = resolve_robot(None if args.radius else args.tube, args.radius)
     faults = Faults(args.drop_every, args.stall_after, args.stall_seconds, args.corrupt_sent, args.refuse)
     run_controller(args.host, args.port, robot, args.time_scale, args.log, faults)
     return 0
 
 
 # ----------------------------------------------------------------- main ----
+class _HelpFormatter(argparse.RawDescriptionHelpFormatter):
+    """Adds "(default: X)" to every option that has a default worth saying."""
+
+    def _get_help_string(self, action):
+        text = action.help or ""
+        d = action.default
+        if "%(default)" in text or d is None or d is False or d == [] or d is argparse.SUPPRESS or not action.option_strings:
+            return text
+        shown = " ".join(map(str, d)) if isinstance(d, (list, tuple)) else d
+        return f"{text} (default: {shown})"
+
+
 def _add_planner(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--weights", type=float, nargs=3, default=[0.7, 0.15, 0.15], metavar=("W1", "W2", "W3"),
-                   help="cost weights of beta1, beta2, alpha (default 0.7 0.15 0.15)")
-    p.add_argument("--shells", type=int, default=10, help="number of spherical shells N (default 10)")
-    p.add_argument("--jump", type=float, default=15.0, help="tip jump (mm) above which vias are added (default 15)")
-    p.add_argument("--seed", type=int, default=0, help="seed of the random tie-breaking (default 0)")
-    p.add_argument("--start", type=_triple, help="start tip point R,A,S (default: the centroid)")
-    p.add_argument("--final", type=_triple, help="final tip point R,A,S (optional)")
-    p.add_argument("--aspiration-radius", type=float, default=2.0, help="radius (mm) cleared around the tip path (default 2)")
-    p.add_argument("--tube-at", type=int, action="append", help="waypoint index to draw the tube at in path.vtp (repeatable)")
-    p.add_argument("--out", required=True, help="output folder")
+    p.add_argument("--weights", type=float, nargs=3, default=list(defaults.WEIGHTS), metavar=("W1", "W2", "W3"),
+                   help="cost weights of beta1, beta2, alpha, Eq. (10)")
+    p.add_argument("--shells", type=int, default=defaults.SHELLS, help="number of spherical shells N of VCPP")
+    p.add_argument("--jump", type=float, default=defaults.JUMP_MM,
+                   help="tip jump (mm) above which a move goes through sheathed vias")
+    p.add_argument("--seed", type=int, default=defaults.SEED, help="seed of the random tie-breaking")
+    p.add_argument("--start", type=_triple, help="start tip point R,A,S mm (default: the voxel nearest the centroid)")
+    p.add_argument("--final", type=_triple, help="final tip point R,A,S mm (optional)")
+    p.add_argument("--aspiration-radius", type=float, default=defaults.ASPIRATION_RADIUS_MM,
+                   help="radius (mm) the suction clears around the tip path")
+    p.add_argument("--tube-at", type=int, action="append",
+                   help="waypoint index to draw the tube at in path.vtp (repeatable; default the first and last)")
+    p.add_argument("--out", required=True, help="output folder (created if needed)")
+
+
+def _planner_help() -> str:
+    return "; ".join(f"{n}: {planner_summary(n)}" for n in planner_names())
 
 
 def build_parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(prog="vcpp", description="3-D volume coverage path planning for robotic ICH evacuation")
+    ap = argparse.ArgumentParser(prog="vcpp", description="3-D volume coverage path planning for robotic ICH evacuation",
+                                 epilog=EXIT_CODES, formatter_class=_HelpFormatter)
     ap.add_argument("--version", action="version", version=f"vcpp {__version__}")
     sub = ap.add_subparsers(dest="command", required=True)
 
-    p = sub.add_parser("info", help="volume, grid, margin and reachability of a hematoma")
+    def command(name: str, help: str) -> argparse.ArgumentParser:
+        return sub.add_parser(name, help=help, description=help, epilog=EXIT_CODES, formatter_class=_HelpFormatter)
+
+    p = command("info", "volume, grid, margin and reachability of a hematoma")
     _add_input(p)
     _add_robot(p)
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=cmd_info)
 
-    p = sub.add_parser("phantom", help="write a seeded synthetic hematoma (.seg.nrrd) and its trajectory")
-    p.add_argument("--volume", type=float, default=30.0, help="volume in ml (default 30)")
-    p.add_argument("--seed", type=int, default=1, help="random seed (default 1)")
-    p.add_argument("--name", default="phantom", help="file name stem (default phantom)")
+    p = command("phantom", "write a seeded synthetic hematoma (.seg.nrrd) and its trajectory")
+    p.add_argument("--volume", type=float, default=30.0, help="volume in ml")
+    p.add_argument("--seed", type=int, default=1, help="random seed")
+    p.add_argument("--name", default="phantom", help="file name stem")
     p.add_argument("--out", required=True, help="output folder")
     p.set_defaults(func=cmd_phantom)
 
-    p = sub.add_parser("plan", help="plan coverage of a hematoma and write the plan files")
+    p = command("plan", "plan coverage of a hematoma and write the plan files")
     _add_input(p)
     _add_robot(p)
-    p.add_argument("--planner", choices=["vcpp", "layered", "both"], default="vcpp")
+    p.add_argument("--planner", default=defaults.PLANNER,
+                   help=f"a planner, a comma-separated list, 'both' (vcpp,layered) or 'all'. {_planner_help()}")
     _add_planner(p)
     p.set_defaults(func=cmd_plan)
 
-    p = sub.add_parser("compare-planners", help="VCPP and the layer-by-layer baseline side by side")
+    p = command("compare-planners", "VCPP and the layer-by-layer baseline side by side")
     _add_input(p)
     _add_robot(p)
     _add_planner(p)
     p.set_defaults(func=cmd_compare_planners)
 
-    p = sub.add_parser("compare", help="pre- vs post-operative segmentation: removed, remaining, outside (segments + report)")
+    p = command("compare", "pre- vs post-operative segmentation: removed, remaining, outside (segments + report)")
     p.add_argument("--pre", required=True, help="pre-operative segmentation (any input format)")
     p.add_argument("--post", required=True, help="post-operative segmentation (any input format, any grid)")
     p.add_argument("--plan", help="the plan.json that was executed (adds planned coverage)")
     p.add_argument("--journal", help="the execution journal (adds the duration)")
     p.add_argument("--transform", help="registration POST RAS -> PRE RAS: a 4x4 matrix text file or an ITK .tfm/.txt")
-    p.add_argument("--segment", help="segment of the pre-op file")
-    p.add_argument("--post-segment", help="segment of the post-op file")
-    p.add_argument("--label", type=int)
-    p.add_argument("--post-label", type=int)
-    p.add_argument("--voxel-size", type=float, default=1.0)
-    p.add_argument("--out", required=True)
+    p.add_argument("--segment", help="segment (name or ID) of the pre-op file")
+    p.add_argument("--post-segment", help="segment (name or ID) of the post-op file")
+    p.add_argument("--label", type=int, help="label value of the pre-op labelmap")
+    p.add_argument("--post-label", type=int, help="label value of the post-op labelmap")
+    p.add_argument("--voxel-size", type=float, default=defaults.VOXEL_SIZE_MM,
+                   help="voxel size of the pre-op lattice in mm (the plan's, with --plan)")
+    p.add_argument("--out", required=True, help="output folder")
     p.set_defaults(func=cmd_compare)
 
-    p = sub.add_parser("simulate", help="simulated aspiration of a plan: write a synthetic post-op segmentation")
+    p = command("simulate", "simulated aspiration of a plan: write a synthetic post-op segmentation")
     p.add_argument("plan", help="plan.json")
-    p.add_argument("--radius", type=float, default=2.0, help="aspiration radius around the tip path in mm (default 2)")
+    p.add_argument("--radius", type=float, default=defaults.ASPIRATION_RADIUS_MM,
+                   help="aspiration radius around the tip path in mm")
     p.add_argument("--upto", type=int, help="simulate only up to this waypoint index (a procedure stopped mid-plan)")
     p.add_argument("--same-grid", action="store_true", help="write on the planning grid instead of a new oblique scan grid")
     p.add_argument("--out", required=True, help="output .seg.nrrd")
     p.set_defaults(func=cmd_simulate)
 
-    p = sub.add_parser("replan", help="plan the residual hematoma from the robot's current configuration")
+    p = command("replan", "plan the residual hematoma from the robot's current configuration")
     p.add_argument("--post", required=True, help="post-operative segmentation")
     p.add_argument("--plan", required=True, help="the original plan.json (entry frame, tube, parameters)")
     p.add_argument("--journal", help="execution journal: the robot is at its last reached waypoint")
     p.add_argument("--q", type=_triple, help="the robot's configuration as --q=BETA1,BETA2,ALPHA (mm, mm, rad; write it with = since the values are negative)")
-    p.add_argument("--transform", help="registration POST RAS -> PRE RAS")
-    p.add_argument("--segment", help="segment of the post-op file")
-    p.add_argument("--label", type=int)
+    p.add_argument("--transform", help="registration POST RAS -> PRE RAS: a 4x4 matrix text file or an ITK .tfm/.txt")
+    p.add_argument("--segment", help="segment (name or ID) of the post-op file")
+    p.add_argument("--label", type=int, help="label value of the post-op labelmap")
     p.add_argument("--body", choices=["original+residual", "residual"], default="original+residual",
-                   help="where the tube may be: the original hematoma plus the residual (default), or the residual only")
-    p.add_argument("--out", required=True)
+                   help="where the tube may be: the original hematoma plus the residual, or the residual only")
+    p.add_argument("--out", required=True, help="output folder")
     p.set_defaults(func=cmd_replan)
 
-    p = sub.add_parser("study", help="batch simulation study: cases x entries x tubes x planners, with figures")
+    p = command("study", "batch simulation study: cases x entries x tubes x planners, with figures")
     p.add_argument("cases", help="folder of hematoma files, or 'phantoms' for the seven shipped cases")
-    p.add_argument("--entries", type=int, default=10, help="random entry paths per case (default 10)")
-    p.add_argument("--radii", default="17,19,21,23", help="tubes: radii in mm, names, or FROM:TO:STEP (default 17,19,21,23)")
-    p.add_argument("--planners", default="vcpp,layered")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--margin", type=float, default=5.0)
-    p.add_argument("--voxel-size", type=float, default=1.0)
+    p.add_argument("--entries", type=int, default=10, help="random entry paths per case (at least 1)")
+    p.add_argument("--radii", default="17,19,21,23", help="tubes: radii in mm, names, or FROM:TO:STEP")
+    p.add_argument("--planners", default="vcpp,layered", help=f"comma-separated planners, or 'all'. {_planner_help()}")
+    p.add_argument("--seed", type=int, default=defaults.SEED, help="seed of the entry paths and the tie-breaking")
+    p.add_argument("--margin", type=float, default=defaults.MARGIN_MM, help="safety margin in mm")
+    p.add_argument("--voxel-size", type=float, default=defaults.VOXEL_SIZE_MM, help="isotropic voxel size in mm")
     p.add_argument("--workers", type=int, help="local processes (default: all cores)")
     p.add_argument("--scheduler", help="address of an existing Dask distributed scheduler (tcp://host:8786)")
-    p.add_argument("--out", required=True)
+    p.add_argument("--out", required=True, help="output folder (a new one, or a study's own to resume it)")
     p.set_defaults(func=cmd_study)
 
-    p = sub.add_parser("tubes", help="compare the tubes of a set on one case and recommend one")
+    p = command("tubes", "compare the tubes of a set on one case and recommend one")
     _add_input(p)
     _add_robot(p)
     p.add_argument("--radii", default="17,19,21,23,paper-physical", help="tubes: radii in mm, names, or FROM:TO:STEP")
     p.set_defaults(func=cmd_tubes)
 
-    p = sub.add_parser("execute", help="send a plan to the robot controller over OpenIGTLink and monitor it")
+    p = command("execute", "send a plan to the robot controller over OpenIGTLink and monitor it")
     p.add_argument("plan", help="plan.json")
-    p.add_argument("--host", default="127.0.0.1")
-    p.add_argument("--port", type=int, default=18944)
-    p.add_argument("--timeout", type=float, default=5.0, help="connect timeout in s (default 5)")
-    p.add_argument("--window", type=int, default=8, help="waypoints in flight at most (default 8)")
+    p.add_argument("--host", default=defaults.HOST, help="the controller's address")
+    p.add_argument("--port", type=int, default=defaults.PORT, help="the controller's OpenIGTLink port")
+    p.add_argument("--timeout", type=float, default=defaults.CONNECT_TIMEOUT_S, help="connect timeout in s")
+    p.add_argument("--window", type=int, default=defaults.WINDOW, help="waypoints in flight at most")
     p.add_argument("--journal", help="journal file (JSON lines) recording every reached waypoint")
     p.add_argument("--resume", action="store_true", help="continue the execution recorded in --journal")
     p.add_argument("--emergency", action="store_true", help="Ctrl-C sends EMERGENCY (latched) instead of STOP")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
-    p.add_argument("--igtl-v2", action="store_true", help="send OpenIGTLink header version 2 (default 1, or 2 once the peer does)")
+    p.add_argument("--igtl-v2", action="store_true", help="send OpenIGTLink header version 2")
     p.set_defaults(func=cmd_execute)
 
-    p = sub.add_parser("controller", help="run the simulated actuator controller (an OpenIGTLink server)")
-    p.add_argument("--host", default="127.0.0.1", help="address to bind (default loopback)")
-    p.add_argument("--port", type=int, default=18944)
-    p.add_argument("--tube", default="r17")
-    p.add_argument("--radius", type=float)
+    p = command("controller", "run the simulated actuator controller (an OpenIGTLink server)")
+    p.add_argument("--host", default=defaults.HOST, help="address to bind")
+    p.add_argument("--port", type=int, default=defaults.PORT, help="port to listen on")
+    p.add_argument("--tube", default=defaults.TUBE, help="the robot's tube: paper-physical, r17, r19, r21, r23")
+    p.add_argument("--radius", type=float, help="a simulation tube of this radius in mm instead of --tube")
     p.add_argument("--time-scale", type=float, default=1.0, help="x real motion time; 0 = arrive at once")
     p.add_argument("--log", help="JSON-lines log of every message received and waypoint reached")
-    p.add_argument("--drop-every", type=int, default=0, help="fault: close the connection after every N messages")
-    p.add_argument("--stall-after", type=int, default=0, help="fault: stop answering after N messages ...")
+    p.add_argument("--drop-every", type=int, default=0, help="fault: close the connection after every N messages (0: never)")
+    p.add_argument("--stall-after", type=int, default=0, help="fault: stop answering after N messages ... (0: never)")
     p.add_argument("--stall-seconds", type=float, default=3.0, help="... for this many seconds")
-    p.add_argument("--corrupt-sent", type=int, default=0, help="fault: corrupt the Nth message sent")
-    p.add_argument("--refuse", type=int, default=-1, help="fault: refuse the target with this waypoint index")
+    p.add_argument("--corrupt-sent", type=int, default=0, help="fault: corrupt the Nth message sent (0: none)")
+    p.add_argument("--refuse", type=int, default=-1, help="fault: refuse the target with this waypoint index (-1: none)")
     p.set_defaults(func=cmd_controller)
 
-    p = sub.add_parser("demo", help="plan a shipped phantom with both planners and write the results")
-    p.add_argument("--case", default="case3", help="shipped phantom case1 .. case7 (default case3)")
-    p.add_argument("--tube", default="r17", help="tube (default r17)")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--out", default="vcpp-demo", help="output folder (default ./vcpp-demo)")
+    p = command("demo", "plan a shipped phantom with both planners, simulate a partial procedure, compare and re-plan")
+    p.add_argument("--case", default="case3", help="shipped phantom case1 .. case7")
+    p.add_argument("--tube", default=defaults.TUBE, help="tube")
+    p.add_argument("--seed", type=int, default=defaults.SEED, help="seed of the tie-breaking")
+    p.add_argument("--out", default="vcpp-demo", help="output folder")
     p.set_defaults(func=cmd_demo)
     return ap
 

@@ -30,7 +30,7 @@ import numpy as np
 
 from .atomic import write_text, write_with
 from .errors import VCPPError
-from .phantoms import SKULL_SEMI_AXES, ray_exit_ellipsoid
+from .volume.phantoms import SKULL_SEMI_AXES, ray_exit_ellipsoid, shipped_phantoms_dir
 
 COLUMNS = ["run", "case", "volume_ml", "entry", "entry_r", "entry_a", "entry_s", "target_r", "target_a", "target_s",
            "tube", "planner", "seed", "status", "reason", "coverage", "reachable_fraction", "dist_q", "dist_r3",
@@ -40,9 +40,7 @@ CASE_SUFFIXES = (".seg.nrrd", ".nrrd", ".nhdr", ".nii", ".nii.gz", ".stl", ".ply
 
 def find_cases(folder: str | os.PathLike) -> list[Path]:
     """The input files of a folder, sorted; ``phantoms`` means the seven shipped cases."""
-    from .cli import PHANTOM_DIR
-
-    p = PHANTOM_DIR if str(folder) == "phantoms" else Path(folder)
+    p = shipped_phantoms_dir() if str(folder) == "phantoms" else Path(folder)
     if not p.is_dir():
         raise VCPPError(f"cases folder {p} does not exist (or give 'phantoms' for the shipped cases)")
     files = sorted(f for f in p.iterdir() if f.is_file() and f.name.lower().endswith(CASE_SUFFIXES)
@@ -92,23 +90,23 @@ class RunSpec:
 
 
 def tube_robot(tube: str):
-    from .robot import TUBES, robot_by_name, robot_with_radius
+    """The robot of a study's tube name (a named tube or ``r<radius mm>``)."""
+    from .robot.kinematics import resolve_robot
 
-    return robot_by_name(tube) if tube in TUBES else robot_with_radius(float(tube.lstrip("r")))
+    return resolve_robot(tube)
 
 
 @functools.lru_cache(maxsize=16)
 def _loaded(path: str, voxel_size: float):
-    from .volume_io import load_hematoma
+    from .volume.io import load_hematoma
 
     return load_hematoma(path, voxel_size=voxel_size)
 
 
 def run_one(spec: RunSpec) -> dict:
     """One plan of the study; never raises: a failure is a row with its reason."""
-    from .checks import warm_up
-    from .pipeline import PlanRequest, plan_prepared, prepare
-    from .planner import PlannerParams
+    from .plan.document import PlannerParams, PlanRequest
+    from .planning.pipeline import plan_prepared, prepare, warm_up
 
     row = {"run": spec.run, "case": spec.case, "entry": spec.entry, "tube": spec.tube, "planner": spec.planner,
            "seed": spec.seed, "entry_r": spec.entry_ras[0], "entry_a": spec.entry_ras[1], "entry_s": spec.entry_ras[2],
@@ -131,7 +129,7 @@ def run_one(spec: RunSpec) -> dict:
 
 def build_specs(cases: list[Path], entries: int, tubes: list[str], planners: list[str], seed: int, margin_mm: float,
                 voxel_size: float) -> list[RunSpec]:
-    from .volume_io import load_hematoma
+    from .volume.io import load_hematoma
 
     specs = []
     for ci, path in enumerate(cases):
@@ -399,7 +397,7 @@ def select_tube(request, tubes: Iterable[str], hematoma=None) -> tuple[list[dict
     reading the request's input (the Slicer module passes the segment it converted)."""
     from dataclasses import replace
 
-    from .pipeline import plan_prepared, prepare
+    from .planning.pipeline import plan_prepared, prepare
 
     rows = []
     loaded = hematoma

@@ -15,7 +15,6 @@ some failed (each failure printed), 2 for bad arguments.
 from __future__ import annotations
 
 import argparse
-import os
 import sys
 from pathlib import Path
 
@@ -62,9 +61,9 @@ def register_converters():
 
 def plan_case(scene, seg_path: Path, traj_path: Path, out: Path, radius: float | None) -> dict:
     import vcpp_mrml as mm
-    from vcpp.pipeline import PlanRequest, plan_prepared, prepare
-    from vcpp.plan_files import write_outputs
-    from vcpp.robot import robot_by_name, robot_with_radius
+    from vcpp.planning.pipeline import PlanRequest, plan_prepared, prepare
+    from vcpp.outputs.files import write_outputs
+    from vcpp.robot.kinematics import robot_by_name, robot_with_radius
 
     seg = load_segmentation(scene, seg_path)
     line = load_line(scene, traj_path)

@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import VCPPError
+from ..errors import VCPPError
 from .grid import VoxelGrid
 
 #: The seven hematoma volumes of the paper's simulation study (ml).
@@ -147,15 +147,24 @@ def make_phantom(volume_ml: float, seed: int, spacing: np.ndarray = CT_SPACING, 
     return Phantom(grid, entry, target, float(volume_ml), int(seed))
 
 
-def paper_phantoms(seed: int = 2017) -> list[Phantom]:
-    """The seven cases of the paper's study (72 ... 13.3 ml), seeds ``seed + case number``."""
-    return [make_phantom(v, seed + n) for n, v in enumerate(PAPER_VOLUMES_ML, start=1)]
+def shipped_phantoms_dir() -> Path:
+    """The folder of the seven shipped phantom cases (``Resources/Phantoms``).
+
+    In the source tree it is at the top level beside ``Logic/``; in the built Slicer extension
+    the ``vcpp`` package and ``Resources/`` are installed side by side in the scripted-modules
+    folder (see ``VCPPModule/CMakeLists.txt``)."""
+    package = Path(__file__).resolve().parents[1]  # .../vcpp
+    for root in (package.parent.parent, package.parent):  # source tree, then extension install tree
+        d = root / "Resources" / "Phantoms"
+        if d.is_dir():
+            return d
+    raise VCPPError(f"the shipped phantoms are missing (looked beside {package}): reinstall VCPP from its source tree")
 
 
 def write_phantom(phantom: Phantom, folder: str | os.PathLike, name: str) -> tuple[Path, Path]:
     """Write ``<name>.seg.nrrd`` (segment 'Hematoma') and ``<name>.trajectory.mrk.json``."""
     from .markups import write_trajectory
-    from .volume_io import SegmentOut, write_segmentation
+    from .io import SegmentOut, write_segmentation
 
     out = Path(folder)
     out.mkdir(parents=True, exist_ok=True)

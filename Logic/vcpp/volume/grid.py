@@ -15,7 +15,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy import ndimage
 
-from .errors import VCPPError
+from ..errors import VCPPError
 
 #: Full 3-D connectivity (faces, edges and corners) for connected components.
 CONNECTIVITY_26 = np.ones((3, 3, 3), dtype=bool)

@@ -16,23 +16,21 @@ sends STOP at once. Every way it ends leaves the robot halted and a report.
 
 from __future__ import annotations
 
-import hashlib
-import json
 import os
 import queue
 import threading
 import time
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Callable
 
 import numpy as np
 
-from .errors import VCPPError
+from .. import defaults
+from ..errors import VCPPError
 from .igtl import SensorMessage, StatusMessage, StringMessage, TransformMessage
-from .plan_files import load_plan
-from .robot import Robot
-from .robot_protocol import (STATUS_OK, Connection, ConnectionLost, command, joints_query, keepalive_query,
+from ..plan.document import PlanDocument, load_plan
+from ..plan.journal import Journal
+from .protocol import (STATUS_OK, Connection, ConnectionLost, command, joints_query, keepalive_query,
                              target_messages)
 
 
@@ -63,78 +61,24 @@ class ExecutionReport:
     latencies_s: list[float] = field(default_factory=list)
 
 
-def plan_id(plan_doc: dict) -> str:
-    """A stable id of a plan's motion: SHA-256 of its waypoint configurations."""
-    h = hashlib.sha256()
-    for w in plan_doc["waypoints"]:
-        h.update(np.asarray(w["q"], "<f8").tobytes())
-    return h.hexdigest()[:20]
-
-
-def validate_plan(doc: dict) -> Robot:
-    """The plan's robot; every waypoint within its joint limits, or VCPPError before anything is sent."""
-    try:
-        robot = Robot.from_dict(doc["robot"])
-    except (KeyError, TypeError) as exc:
-        raise VCPPError(f"the plan has no usable robot description ({exc})") from None
-    q = np.array([w["q"] for w in doc["waypoints"]], float).reshape(-1, 3)
-    if len(q) == 0:
-        raise VCPPError("the plan has no waypoints: nothing to execute")
-    bad = np.nonzero(~robot.within_limits(q))[0]
-    if len(bad):
-        raise VCPPError(f"waypoint {bad[0]} of the plan is outside the joint limits: the plan was not sent")
-    for i, w in enumerate(doc["waypoints"]):
-        if w.get("index", i) != i:
-            raise VCPPError(f"waypoint {i} carries index {w.get('index')}: the plan file is damaged")
-    return robot
-
-
-class Journal:
-    """Append-only JSON-lines record of an execution: which waypoints were reached."""
-
-    def __init__(self, path: str | os.PathLike):
-        self.path = Path(path)
-
-    def last_reached(self, pid: str) -> int:
-        """The last reached waypoint index of plan ``pid`` recorded here (-1 none)."""
-        last = -1
-        if not self.path.exists():
-            return last
-        for line in self.path.read_text(encoding="utf-8").splitlines():
-            try:
-                ev = json.loads(line)
-            except ValueError:
-                continue  # a torn last line after a crash
-            if ev.get("event") == "start" and ev.get("plan_id") != pid:
-                raise VCPPError(f"journal {self.path} belongs to another plan: give a new --journal or the right plan")
-            if ev.get("event") == "reached":
-                last = max(last, int(ev["index"]))
-        return last
-
-    def write(self, **event) -> None:
-        with self.path.open("a", encoding="utf-8") as f:
-            f.write(json.dumps(event) + "\n")
-            f.flush()
-            os.fsync(f.fileno())
-
-
 class PlanExecution:
     """Runs one plan on the controller at ``host:port`` (see the module docstring)."""
 
-    def __init__(self, plan_path: str | os.PathLike, host: str = "127.0.0.1", port: int = 18944,
-                 journal: str | os.PathLike | None = None, resume: bool = False, window: int = 8,
-                 connect_timeout: float = 5.0, silence_s: float = 1.5, keepalive_s: float = 0.4,
+    def __init__(self, plan_path: str | os.PathLike, host: str = defaults.HOST, port: int = defaults.PORT,
+                 journal: str | os.PathLike | None = None, resume: bool = False, window: int = defaults.WINDOW,
+                 connect_timeout: float = defaults.CONNECT_TIMEOUT_S, silence_s: float = 1.5, keepalive_s: float = 0.4,
                  reconnect_for_s: float = 30.0, callback: Callable[[Progress], None] | None = None,
                  header_version: int = 1):
-        self.doc = load_plan(plan_path)
-        self.robot = validate_plan(self.doc)
+        self.doc: PlanDocument = load_plan(plan_path)
+        self.doc.check_limits()  # before the first byte is sent
+        self.robot = self.doc.robot
         self.plan_path = str(plan_path)
-        self.pid = plan_id(self.doc)
-        self.q = np.array([w["q"] for w in self.doc["waypoints"]], float)
-        self.tips = np.array([w["tip_ras"] for w in self.doc["waypoints"]], float)
-        self.kinds = [w["kind"] for w in self.doc["waypoints"]]
-        self.robot_to_ras = np.array(self.doc["robot_to_ras"], float)
-        self.voxels = int(self.doc.get("metrics", {}).get("voxels") or 0)
+        self.pid = self.doc.plan_id
+        self.q = self.doc.q
+        self.tips = self.doc.tip_ras
+        self.kinds = self.doc.kind
+        self.robot_to_ras = self.doc.robot_to_ras
+        self.voxels = int(self.doc.metrics.get("voxels") or 0)
         self.host, self.port = host, int(port)
         self.window = max(1, int(window))
         self.connect_timeout = connect_timeout
@@ -195,8 +139,7 @@ class PlanExecution:
     def run(self) -> ExecutionReport:
         """Execute synchronously (``start()`` runs this in a thread)."""
         if self.journal and self.last < 0:
-            self.journal.write(event="start", format="vcpp-journal", version=1, plan=self.plan_path, plan_id=self.pid,
-                               waypoints=len(self.q), t=time.time())
+            self.journal.write_start(self.pid, self.plan_path, len(self.q), time.time())
         t_start = time.monotonic()
         reached_at_start = self.last + 1
         conn: Connection | None = None

@@ -22,12 +22,12 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy import ndimage
 
-from .entry import EntryFrame, transform_points
-from .errors import VCPPError
-from .grid import VoxelGrid
-from .margin import MarginResult
-from .checks import HAVE_NUMBA, configs_inside, moves_inside
-from .robot import Robot
+from ..robot.entry import EntryFrame, transform_points
+from ..errors import VCPPError
+from ..volume.grid import VoxelGrid
+from ..volume.margin import MarginResult
+from ..robot.checks import HAVE_NUMBA, configs_inside, moves_inside
+from ..robot.kinematics import Robot
 
 REASONS = ("joint_limits", "tube_outside_volume", "axis_misses_volume")
 _CHUNK = 4096
@@ -229,7 +229,6 @@ class Workspace:
         """
         q_from, q_to = np.atleast_2d(q_from), np.atleast_2d(q_to)
         return motion_instants(self.robot, q_from, q_to, self.step)
-        return np.ceil(bound / self.step).astype(np.int64) + 1
 
     def motions_valid(self, q_from: np.ndarray, q_to: np.ndarray, ends_valid: np.ndarray | None = None) -> np.ndarray:
         """Whether each synchronous move ``q_from[i] -> q_to[i]`` keeps the robot valid at every sampled instant.

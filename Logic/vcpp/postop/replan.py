@@ -16,19 +16,19 @@ evaluated (the paper: "a second tube can be introduced").
 
 from __future__ import annotations
 
-import json
 import os
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
 
-from .errors import VCPPError
-from .grid import VoxelGrid, covering_grid, embed
-from .pipeline import PlanRequest, PlanResult, plan_prepared, prepare
-from .planner import PlannerParams
-from .robot import TUBES, Robot, robot_by_name
-from .volume_io import LoadedVolume, load_hematoma, read_structure, structure_bounds_ras, structure_onto
+from ..errors import NothingLeftError, VCPPError
+from ..plan.document import PlanDocument
+from ..plan.journal import read_journal
+from ..volume.grid import VoxelGrid, covering_grid, embed
+from ..planning.pipeline import PlanRequest, PlanResult, plan_prepared, prepare
+from ..robot.kinematics import TUBES, robot_by_name
+from ..volume.io import LoadedVolume, Structure, load_hematoma, read_structure, structure_bounds_ras, structure_onto
 
 #: Below this share of the residual's shrunk volume reachable, other tubes are evaluated.
 TUBE_SWITCH_BELOW = 0.5
@@ -47,57 +47,40 @@ class ReplanResult:
     other_tubes: list[dict] = field(default_factory=list)
 
 
-def current_q_from_journal(journal: str | os.PathLike, plan_doc: dict) -> np.ndarray:
-    """The configuration of the last waypoint the journal records as reached (the plan's start if none)."""
-    last = -1
-    for line in Path(journal).read_text(encoding="utf-8").splitlines():
-        try:
-            ev = json.loads(line)
-        except ValueError:
-            continue
-        if ev.get("event") == "reached":
-            last = max(last, int(ev["index"]))
-    return np.array(plan_doc["waypoints"][max(last, 0)]["q"], float)
+def current_q_from_journal(journal: str | os.PathLike, plan: PlanDocument) -> np.ndarray:
+    """The configuration of the last waypoint the journal records as reached (the plan's start if
+    none); a journal of another plan is refused."""
+    last = read_journal(journal, plan.plan_id).last_reached
+    if last >= len(plan):
+        raise VCPPError(f"journal {journal} records waypoint {last}, but the plan has {len(plan)}: give the right plan")
+    return plan.q[max(last, 0)].copy()
 
 
-def residual_on_plan_lattice(plan_doc: dict, post_path: str | os.PathLike, segment: str | None = None,
+def residual_on_plan_lattice(plan: PlanDocument, post: str | os.PathLike | Structure, segment: str | None = None,
                              label: int | None = None, post_to_pre_ras: np.ndarray | None = None
                              ) -> tuple[LoadedVolume, VoxelGrid | None]:
     """The post-operative hematoma (all pieces) on the original plan's voxel lattice, and the
-    original hematoma on the same grid (None when the plan's input file is not there any more)."""
-    g = plan_doc.get("grid")
-    if not g:
+    original hematoma on the same grid (None when the plan's input file is not there any more).
+    ``post`` is a file or a :class:`Structure` in memory."""
+    if plan.grid_shape is None:
         raise VCPPError("the plan file has no planning grid: re-plan needs a plan written by VCPP 0.1 or later")
-    st = read_structure(post_path, segment, label)
+    st = post if isinstance(post, Structure) else read_structure(post, segment, label)
     kind, data, source_ml = st.kind, st.data, st.source_ml
     t = np.eye(4) if post_to_pre_ras is None else np.asarray(post_to_pre_ras, float)
-    ref = VoxelGrid(np.zeros(tuple(g["shape"]), bool), np.array(g["ijk_to_ras"], float))
+    ref = VoxelGrid(np.zeros(tuple(plan.grid_shape), bool), np.asarray(plan.grid_ijk_to_ras, float))
     corners = structure_bounds_ras(kind, data)
     corners = corners @ t[:3, :3].T + t[:3, 3] if len(corners) else corners
     # the plan's own grid is included: the original hematoma lies in it
     grid = covering_grid(ref, np.vstack([corners, ref.ijk_to_ras_points(np.array([[0, 0, 0], np.array(ref.shape) - 1]))]))
     mask = structure_onto(kind, data, grid, np.linalg.inv(t))
     original = None
-    inp = plan_doc.get("inputs", {})
-    if inp.get("input") and Path(inp["input"]).exists():
-        pre = load_hematoma(inp["input"], inp.get("segment"), inp.get("label"), float(inp.get("voxel_size_mm", 1.0)),
-                            inp.get("component") or "largest")
+    req = plan.request
+    if req.input and Path(req.input).exists():
+        pre = load_hematoma(req.input, req.segment, req.label, req.voxel_size, req.component)
         if pre.grid.shape == ref.shape and np.allclose(pre.grid.ijk_to_ras, ref.ijk_to_ras, atol=1e-6):
             original = grid.with_mask(embed(pre.grid, grid))
-    return LoadedVolume(grid.with_mask(mask), source_ml, {"file": str(post_path), "segment": segment}, []), original
-
-
-def _request_from_plan(plan_doc: dict, post_path: str, robot: Robot) -> PlanRequest:
-    inp = plan_doc["inputs"]
-    pl = inp.get("planner", {})
-    params = PlannerParams(planner=pl.get("planner", "vcpp"), weights=tuple(pl.get("weights", (0.7, 0.15, 0.15))),
-                           shells=int(pl.get("shells", 10)), jump_mm=float(pl.get("jump_mm", 15.0)),
-                           seed=int(pl.get("seed", 0)))
-    return PlanRequest(input=post_path, entry_ras=tuple(inp["entry_ras"]), target_ras=tuple(inp["target_ras"]),
-                       robot=robot, voxel_size=float(inp.get("voxel_size_mm", 1.0)),
-                       margin_mm=float(inp.get("margin_mm", 5.0)), margin_method=inp.get("margin_method", "distance"),
-                       body=inp.get("body", "hematoma"), standoff=float(inp.get("standoff_mm", 0.0)),
-                       aspiration_radius_mm=float(inp.get("aspiration_radius_mm", 2.0)), params=params)
+    return LoadedVolume(grid.with_mask(mask), source_ml, {"file": str(st.source.get("file", "")), "segment": segment},
+                        []), original
 
 
 def tube_survey(request: PlanRequest, residual: LoadedVolume, tubes: list[str] | None = None,
@@ -117,19 +100,19 @@ def tube_survey(request: PlanRequest, residual: LoadedVolume, tubes: list[str] |
     return sorted(out, key=lambda d: -d["reachable_voxels"])
 
 
-def replan(plan_doc: dict, post_path: str | os.PathLike, current_q: np.ndarray, segment: str | None = None,
+def replan(plan: PlanDocument, post: str | os.PathLike | Structure, current_q: np.ndarray, segment: str | None = None,
            label: int | None = None, post_to_pre_ras: np.ndarray | None = None,
            body: str = "original+residual") -> ReplanResult:
     """Plan the residual hematoma from ``current_q`` with the original frame and tube."""
     if body not in ("original+residual", "residual"):
         raise VCPPError(f"re-planning body volume must be 'original+residual' or 'residual', got {body!r}")
-    robot = Robot.from_dict(plan_doc["robot"])
+    robot = plan.robot
     q0 = np.asarray(current_q, float).reshape(-1)
     if q0.shape != (3,) or not np.all(np.isfinite(q0)):
         raise VCPPError(f"the current configuration must be three numbers beta1,beta2,alpha; got {current_q}")
     if not robot.within_limits(q0):
         raise VCPPError("the current configuration is outside the robot's joint limits: check --q or the journal")
-    residual, original = residual_on_plan_lattice(plan_doc, post_path, segment, label, post_to_pre_ras)
+    residual, original = residual_on_plan_lattice(plan, post, segment, label, post_to_pre_ras)
     body_grid = None
     notes = []
     if body == "original+residual":
@@ -141,24 +124,23 @@ def replan(plan_doc: dict, post_path: str | os.PathLike, current_q: np.ndarray, 
     if residual.grid.voxels == 0:
         return ReplanResult("nothing-left", "nothing left to plan: the post-operative segmentation is empty", 0.0,
                             start_q=q0.tolist())
-    request = _request_from_plan(plan_doc, str(post_path), robot)
-    request.params = PlannerParams(**{**request.params.__dict__, "start_q": tuple(q0)})
+    # the original plan's frame, tube, margin and planner, starting from where the robot is
+    request = replace(plan.request, input=str(residual.source.get("file", "")), robot=robot, avoid=[], avoid_files=[])
+    request = request.with_params(start_q=tuple(q0), start_ras=None)
     try:
         prep = prepare(request, hematoma=residual, body_grid=body_grid)
-    except VCPPError as exc:
-        if "leaves nothing" in str(exc):
-            return ReplanResult("nothing-left", f"nothing left to plan: the {res_ml:.2f} ml residual is thinner than the "
+    except NothingLeftError:
+        return ReplanResult("nothing-left", f"nothing left to plan: the {res_ml:.2f} ml residual is thinner than the "
                                 f"{request.margin_mm:g} mm safety margin", res_ml, start_q=q0.tolist())
-        raise
     result = plan_prepared(request, prep)
-    m0, m1 = plan_doc.get("metrics", {}), result.metrics
+    m0, m1 = plan.metrics, result.metrics
     changes = {
         "residual_ml": res_ml,
         "original_hematoma_ml": m0.get("hematoma_ml"),
         "reachable_fraction_of_residual": m1["reachable_fraction"],
         "coverage_of_residual": m1["coverage"],
         "swept_coverage_of_residual": m1["swept_coverage"],
-        "original_waypoints": len(plan_doc["waypoints"]),
+        "original_waypoints": len(plan),
         "new_waypoints": m1["waypoints"],
         "original_dist_r3_mm": m0.get("dist_r3"),
         "new_dist_r3_mm": m1["dist_r3"],

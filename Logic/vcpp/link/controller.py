@@ -26,8 +26,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from .igtl import NDArrayMessage, QueryMessage, StringMessage, TransformMessage, encode
-from .robot import Robot, robot_by_name
-from .robot_protocol import (PHASES, STATUS_CONFIG_ERROR, STATUS_NOT_READY, STATUS_OK, Connection, ConnectionLost,
+from .. import defaults
+from ..robot.kinematics import Robot, robot_by_name
+from .protocol import (PHASES, STATUS_CONFIG_ERROR, STATUS_NOT_READY, STATUS_OK, Connection, ConnectionLost,
                              ack, index_of, joints_message, status)
 
 STREAM_PERIOD = 0.05  # s between CURRENT_POSITION / CURRENT_JOINTS while moving
@@ -45,9 +46,9 @@ class Faults:
 class SimulatedController:
     """The robot's controller process (see the module docstring)."""
 
-    def __init__(self, host: str = "127.0.0.1", port: int = 18944, robot: Robot | None = None,
+    def __init__(self, host: str = defaults.HOST, port: int = defaults.PORT, robot: Robot | None = None,
                  time_scale: float = 1.0, log_path: str | None = None, faults: Faults | None = None):
-        self.robot = robot or robot_by_name("r17")
+        self.robot = robot or robot_by_name(defaults.TUBE)
         self.time_scale = float(time_scale)
         self.faults = faults or Faults()
         self.log_file = open(log_path, "a", encoding="utf-8") if log_path else None

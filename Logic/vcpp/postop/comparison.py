@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import csv
 import io
-import json
 import os
 import re
 from dataclasses import dataclass, field
@@ -24,10 +23,14 @@ from pathlib import Path
 
 import numpy as np
 
-from .atomic import write_json, write_text, write_with
-from .errors import VCPPError
-from .grid import VoxelGrid, covering_grid, embed
-from .volume_io import SegmentOut, load_hematoma, read_structure, structure_bounds_ras, structure_onto, write_segmentation
+from ..atomic import write_json, write_text, write_with
+from .. import defaults
+from ..errors import VCPPError
+from ..volume.grid import VoxelGrid, covering_grid, embed
+from ..plan.document import PlanDocument
+from ..plan.journal import read_journal
+from ..volume.io import (LoadedVolume, SegmentOut, Structure, load_hematoma, read_structure, structure_bounds_ras,
+                         structure_onto, write_segmentation)
 
 COLORS = {
     "Pre-op hematoma": (0.86, 0.70, 0.55),
@@ -150,62 +153,54 @@ class Comparison:
         return out
 
 
-def _plan_grid_check(plan_doc: dict, grid: VoxelGrid) -> None:
-    g = plan_doc.get("grid")
-    if g and (tuple(g["shape"]) != grid.shape or not np.allclose(g["ijk_to_ras"], grid.ijk_to_ras, atol=1e-6)):
+def _plan_grid_check(plan: PlanDocument, grid: VoxelGrid) -> None:
+    if plan.grid_shape is not None and (tuple(plan.grid_shape) != grid.shape
+                                        or not np.allclose(plan.grid_ijk_to_ras, grid.ijk_to_ras, atol=1e-6)):
         raise VCPPError("the plan was made on another grid than this pre-op segmentation gives: "
                         "give the plan's own input (and its --voxel-size / --segment)")
 
 
-def journal_duration_min(path: str | os.PathLike) -> float | None:
-    """Minutes from the journal's start to its last reached waypoint."""
-    t0 = t1 = None
-    for line in Path(path).read_text(encoding="utf-8").splitlines():
-        try:
-            ev = json.loads(line)
-        except ValueError:
-            continue
-        if ev.get("event") == "start" and t0 is None:
-            t0 = ev.get("t")
-        if ev.get("event") == "reached":
-            t1 = ev.get("t")
-    return None if t0 is None or t1 is None else (t1 - t0) / 60.0
+def compare(pre: str | os.PathLike | LoadedVolume, post: str | os.PathLike | Structure,
+            plan: PlanDocument | None = None, post_to_pre_ras: np.ndarray | None = None, segment: str | None = None,
+            post_segment: str | None = None, label: int | None = None, post_label: int | None = None,
+            voxel_size: float = defaults.VOXEL_SIZE_MM, journal: str | os.PathLike | None = None) -> Comparison:
+    """Compare PRE and POST segmentations on PRE's lattice (see the module docstring).
 
-
-def compare(pre_path: str | os.PathLike, post_path: str | os.PathLike, plan_doc: dict | None = None,
-            post_to_pre_ras: np.ndarray | None = None, segment: str | None = None, post_segment: str | None = None,
-            label: int | None = None, post_label: int | None = None, voxel_size: float = 1.0,
-            journal: str | os.PathLike | None = None) -> Comparison:
-    """Compare PRE and POST segmentations on PRE's lattice (see the module docstring)."""
-    if plan_doc is not None:
-        inp = plan_doc.get("inputs", {})
-        segment = segment or inp.get("segment")
-        voxel_size = float(inp.get("voxel_size_mm", voxel_size))
-    pre = load_hematoma(pre_path, segment, label, voxel_size, "all" if plan_doc is None else
-                        (plan_doc.get("inputs", {}).get("component") or "largest"))
-    if plan_doc is not None:
-        _plan_grid_check(plan_doc, pre.grid)
-    st = read_structure(post_path, post_segment, post_label)
+    ``pre`` is a file or an already loaded hematoma (its grid is the lattice); ``post`` a file
+    or a :class:`Structure` in memory (the Slicer module passes segments without temporary files).
+    ``post_to_pre_ras`` maps POST's RAS into PRE's (4x4; identity when the scans are registered)."""
+    if plan is not None:
+        segment = segment or plan.request.segment
+        voxel_size = plan.request.voxel_size
+    if isinstance(pre, LoadedVolume):
+        pre_lv = pre
+    else:
+        pre_lv = load_hematoma(pre, segment, label, voxel_size, "all" if plan is None else plan.request.component)
+    if plan is not None:
+        _plan_grid_check(plan, pre_lv.grid)
+    st = post if isinstance(post, Structure) else read_structure(post, post_segment, post_label)
     kind, data, post_ml = st.kind, st.data, st.source_ml
     t = np.eye(4) if post_to_pre_ras is None else np.asarray(post_to_pre_ras, float)
     corners = structure_bounds_ras(kind, data)
     corners_pre = corners @ t[:3, :3].T + t[:3, 3] if len(corners) else corners
-    grid = covering_grid(pre.grid, corners_pre)
-    pre_mask = embed(pre.grid, grid)
+    grid = covering_grid(pre_lv.grid, corners_pre)
+    pre_mask = embed(pre_lv.grid, grid)
     post_mask = structure_onto(kind, data, grid, np.linalg.inv(t))
     planned = None
     coverage = None
-    if plan_doc is not None:
+    if plan is not None:
         planned = np.zeros(grid.shape, bool)
-        tips = np.array([w["tip_ras"] for w in plan_doc["waypoints"] if w["kind"] != "via" and "voxel" in w]).reshape(-1, 3)
+        tips = plan.tip_ras[plan.visit_mask & np.array([k != "via" for k in plan.kind], bool)]
         if len(tips):
             ijk = np.rint(grid.ras_to_ijk_points(tips)).astype(int)
             planned[tuple(ijk.T)] = True
-        coverage = plan_doc.get("metrics", {}).get("coverage")
-    inputs = {"pre": str(pre_path), "post": str(post_path), "segment": segment, "post_segment": post_segment,
+        coverage = plan.metrics.get("coverage")
+    inputs = {"pre": str(pre_lv.source.get("file", pre)) if isinstance(pre, LoadedVolume) else str(pre),
+              "post": str(st.source.get("file", "")), "segment": segment, "post_segment": post_segment,
               "voxel_size_mm": voxel_size, "post_to_pre_ras": t.tolist()}
-    return Comparison(grid.with_mask(pre_mask), pre_mask, post_mask, planned, pre.source_volume_ml, post_ml, coverage,
-                      journal_duration_min(journal) if journal else None, inputs)
+    duration = read_journal(journal, plan.plan_id if plan is not None else None).duration_min if journal else None
+    return Comparison(grid.with_mask(pre_mask), pre_mask, post_mask, planned, pre_lv.source_volume_ml, post_ml, coverage,
+                      duration, inputs)
 
 
 REPORT_ROWS = [

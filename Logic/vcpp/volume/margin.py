@@ -19,7 +19,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy import ndimage
 
-from .errors import VCPPError
+from ..errors import NothingLeftError, VCPPError
 from .grid import VoxelGrid
 
 MARGIN_METHODS = ("distance", "centroid")
@@ -84,7 +84,7 @@ def apply_margin(grid: VoxelGrid, margin_mm: float = 5.0, method: str = "distanc
     out = grid.with_mask(shrunk)
     if out.voxels == 0:
         thickness = 2 * float(inside_distance_mm(grid).max())
-        raise VCPPError(
+        raise NothingLeftError(
             f"a {margin_mm:g} mm margin leaves nothing of the {grid.volume_ml:.2f} ml hematoma "
             f"(it is at most about {thickness:.1f} mm thick): use a smaller --margin"
         )

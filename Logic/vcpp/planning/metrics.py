@@ -20,10 +20,10 @@ from __future__ import annotations
 import numpy as np
 from scipy import ndimage
 
-from .entry import transform_points
+from ..robot.entry import transform_points
 from .planner import Plan
-from .checks import path_length
-from .reachability import Reachability, Workspace, motion_instants
+from ..robot.checks import path_length
+from .workspace import Reachability, Workspace, motion_instants
 
 #: Bound on the tip displacement between samples of the tip path (mm); chords this short
 #: underestimate arcs of the 17 mm tube by < 1e-5 (a test checks convergence).

@@ -12,8 +12,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .atomic import write_json
-from .errors import VCPPError
+from ..atomic import write_json
+from ..errors import VCPPError
 
 SCHEMA = "https://raw.githubusercontent.com/slicer/slicer/master/Modules/Loadable/Markups/Resources/Schema/markups-schema-v1.0.3.json#"
 _FLIP = np.array([-1.0, -1.0, 1.0])

@@ -8,63 +8,19 @@ what a user waits for between giving the input and having the plan.
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, replace
 
 import numpy as np
 
-from .entry import EntryFrame
-from .errors import VCPPError
-from .grid import VoxelGrid
-from .margin import MarginResult, apply_margin
+from ..robot.entry import EntryFrame
+from ..errors import VCPPError
+from ..volume.grid import VoxelGrid
+from ..volume.margin import MarginResult, apply_margin
 from .metrics import compute_metrics
-from .planner import Plan, PlannerParams, plan
-from .reachability import Obstacle, Reachability, Workspace, build_workspace, compute_reachability
-from .robot import Robot, robot_by_name
-from .volume_io import LoadedVolume, load_hematoma
-
-
-@dataclass
-class PlanRequest:
-    """Everything a plan is made from (mm, RAS, rad)."""
-
-    input: str
-    entry_ras: tuple[float, float, float]
-    target_ras: tuple[float, float, float]
-    robot: Robot = field(default_factory=lambda: robot_by_name("r17"))
-    segment: str | None = None
-    label: int | None = None
-    component: str | int = "largest"
-    voxel_size: float = 1.0
-    margin_mm: float = 5.0
-    margin_method: str = "distance"
-    body: str = "hematoma"
-    standoff: float = 0.0
-    avoid: list[str] = field(default_factory=list)
-    avoid_files: list[str] = field(default_factory=list)
-    clearance_mm: float = 1.0
-    aspiration_radius_mm: float = 2.0
-    params: PlannerParams = field(default_factory=PlannerParams)
-
-    def to_dict(self) -> dict:
-        return {
-            "input": self.input,
-            "segment": self.segment,
-            "label": self.label,
-            "component": self.component,
-            "entry_ras": [float(v) for v in self.entry_ras],
-            "target_ras": [float(v) for v in self.target_ras],
-            "standoff_mm": self.standoff,
-            "voxel_size_mm": self.voxel_size,
-            "margin_mm": self.margin_mm,
-            "margin_method": self.margin_method,
-            "body": self.body,
-            "avoid": list(self.avoid),
-            "avoid_files": list(self.avoid_files),
-            "clearance_mm": self.clearance_mm,
-            "aspiration_radius_mm": self.aspiration_radius_mm,
-            "robot": self.robot.to_dict(),
-            "planner": self.params.to_dict(),
-        }
+from ..plan.document import PlannerParams, PlanRequest
+from .planner import Plan, plan
+from .workspace import Obstacle, Reachability, Workspace, build_workspace, compute_reachability
+from ..volume.io import LoadedVolume, load_hematoma
 
 
 @dataclass
@@ -138,18 +94,12 @@ def plan_prepared(request: PlanRequest, prep: Prepared, params: PlannerParams | 
 
 
 def _with_params(request: PlanRequest, params: PlannerParams) -> PlanRequest:
-    from dataclasses import replace
-
     return replace(request, params=params)
 
 
 def run_plan(request: PlanRequest) -> PlanResult:
     """The whole run: read, grid, margin, reachability, plan, metrics."""
     return plan_prepared(request, prepare(request))
-
-
-def hematoma_grid(result: PlanResult) -> VoxelGrid:
-    return result.prepared.workspace.hematoma
 
 
 def visited_mask(result: PlanResult) -> np.ndarray:
@@ -160,3 +110,18 @@ def visited_mask(result: PlanResult) -> np.ndarray:
     if len(v):
         m[tuple(v.T)] = True
     return m
+
+
+def warm_up() -> None:
+    """Load (or compile, on a fresh install) every compiled kernel on tiny inputs, so that a
+    plan's ``planning_time_s`` never includes compilation; the caller times this separately."""
+    from ..robot.checks import configs_inside, moves_inside, path_length
+    from .tour import greedy_order
+
+    q = np.array([[-53.4, 0.0, 0.0], [-52.4, 0.0, 0.1]])
+    M = np.eye(4)
+    mask = np.ones((2, 2, 2), dtype=np.bool_)
+    configs_inside(q, 160.0, 160.0, 53.4, 1 / 17, M, mask, 3, 0.5, 10.0)
+    moves_inside(q[:1], q[1:], np.array([0.1]), np.array([3]), 160.0, 160.0, 53.4, 1 / 17, M, mask, 3, 0.5, 10.0)
+    path_length(q[:1], q[1:], np.array([0.1]), np.array([3]), 160.0, 160.0, 53.4, 1 / 17)
+    greedy_order(q, np.zeros(2), np.ones(2, bool), np.zeros(2, int), np.arange(2), 0, (0.7, 0.15, 0.15), True)

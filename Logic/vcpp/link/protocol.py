@@ -27,7 +27,6 @@ import numpy as np
 from .igtl import (Message, MessageReader, NDArrayMessage, ProtocolError, QueryMessage, SensorMessage,
                    StatusMessage, StringMessage, TransformMessage, encode)
 
-DEFAULT_PORT = 18944
 PHASES = ("START_UP", "PLANNING", "CALIBRATION", "TARGETING", "MOVE_TO_TARGET", "MANUAL", "STOP", "EMERGENCY")
 STATUS_OK = 1
 STATUS_CONFIG_ERROR = 10

@@ -16,8 +16,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .atomic import write_with
-from .errors import VCPPError
+from ..atomic import write_with
+from ..errors import VCPPError
 from .grid import LabelImage, VoxelGrid, resample_isotropic, select_component
 
 LPS_TO_RAS = np.diag([-1.0, -1.0, 1.0, 1.0])

@@ -23,10 +23,12 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-from .errors import VCPPError
+from .. import defaults
+from ..errors import VCPPError
 
 #: Paper's cost weights (beta1, beta2, alpha) of Eq. (10).
-PAPER_WEIGHTS = (0.7, 0.15, 0.15)
+PAPER_WEIGHTS = defaults.WEIGHTS
+DEFAULT_TUBE = defaults.TUBE
 #: Paper's in vitro tip speed (mm/s).
 PAPER_TIP_SPEED = 2.5
 
@@ -284,4 +286,27 @@ def robot_with_radius(r: float, **overrides) -> Robot:
     return Robot(r=float(r), name=f"r{r:g}", **overrides)
 
 
-__all__ = ["Robot", "TUBES", "SIMULATION_SET", "robot_by_name", "robot_with_radius", "PAPER_WEIGHTS"]
+def resolve_robot(tube: str | None = None, radius: float | None = None) -> Robot:
+    """The robot a user asked for: a named tube, or a simulation tube by radius (mm), or the default.
+
+    ``tube`` may also be a radius written as ``r<mm>`` (``r18.5``), as studies name tubes."""
+    if radius is not None and tube:
+        raise VCPPError("give either --radius or --tube, not both")
+    if radius is not None:
+        try:
+            r = float(radius)
+        except (TypeError, ValueError):
+            raise VCPPError(f"--radius must be a number of mm, got {radius!r}") from None
+        if not (np.isfinite(r) and r > 0):
+            raise VCPPError(f"--radius must be a positive number of mm, got {radius}")
+        return robot_with_radius(r)
+    name = tube or DEFAULT_TUBE
+    if name in TUBES:
+        return robot_by_name(name)
+    try:
+        return resolve_robot(radius=float(name[1:])) if name[:1] == "r" else robot_by_name(name)
+    except ValueError:
+        return robot_by_name(name)  # the unknown-tube message
+
+
+__all__ = ["Robot", "TUBES", "SIMULATION_SET", "robot_by_name", "robot_with_radius", "resolve_robot", "PAPER_WEIGHTS"]

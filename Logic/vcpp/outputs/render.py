@@ -12,7 +12,7 @@ import os
 
 import numpy as np
 
-from .atomic import write_with
+from ..atomic import write_with
 
 _AXES = (("R", "A", 2), ("R", "S", 1), ("A", "S", 0))  # (horizontal, vertical, the axis projected away)
 _INDEX = {"R": 0, "A": 1, "S": 2}

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .tour import HAVE_NUMBA, njit
+from ..jit import HAVE_NUMBA, njit
 
 
 @njit(cache=True)
@@ -95,16 +95,3 @@ def moves_inside(qa, qb, dalpha, counts, Ls1, Ls2, Lc, kappa, M, mask, samples, 
 
 
 __all__ = ["HAVE_NUMBA", "configs_inside", "moves_inside", "path_length"]
-
-
-def warm_up() -> None:
-    """Load (or compile) every kernel on tiny inputs, so a plan's timing does not include that."""
-    from .tour import greedy_order
-
-    q = np.array([[-53.4, 0.0, 0.0], [-52.4, 0.0, 0.1]])
-    M = np.eye(4)
-    mask = np.ones((2, 2, 2), dtype=np.bool_)
-    configs_inside(q, 160.0, 160.0, 53.4, 1 / 17, M, mask, 3, 0.5, 10.0)
-    moves_inside(q[:1], q[1:], np.array([0.1]), np.array([3]), 160.0, 160.0, 53.4, 1 / 17, M, mask, 3, 0.5, 10.0)
-    path_length(q[:1], q[1:], np.array([0.1]), np.array([3]), 160.0, 160.0, 53.4, 1 / 17)
-    greedy_order(q, np.zeros(2), np.ones(2, bool), np.zeros(2, int), np.arange(2), 0, (0.7, 0.15, 0.15), True)

@@ -8,59 +8,39 @@ from __future__ import annotations
 
 import csv
 import io
-import json
 import os
 from pathlib import Path
 
 import numpy as np
 
-from . import __version__
-from .atomic import write_json, write_text, write_with
-from .entry import transform_points
-from .errors import VCPPError
-from .markups import write_markups
-from .metrics import swept_by_plan, tip_path
-from .pipeline import PlanResult, visited_mask
-from .robot import Robot
-from .volume_io import SegmentOut, write_segmentation
+from ..atomic import write_text, write_with
+from ..plan.document import PlanDocument
+from ..robot.entry import transform_points
+from ..errors import VCPPError
+from ..volume.markups import write_markups
+from ..planning.metrics import swept_by_plan, tip_path
+from ..planning.pipeline import PlanResult, visited_mask
+from ..robot.kinematics import Robot
+from ..volume.io import SegmentOut, write_segmentation
 
-PLAN_FORMAT = "vcpp-plan"
-PLAN_VERSION = 1
-KINDS = ("start", "visit", "via", "final")
-
-
-def plan_document(result: PlanResult) -> dict:
-    """The ``plan.json`` content of a result."""
+def plan_document(result: PlanResult) -> PlanDocument:
+    """The plan document (``plan.json``) of a result."""
     p = result.plan
     ws = result.prepared.workspace
-    waypoints = []
-    for i, k in enumerate(p.kind):
-        w = {"index": i, "kind": k, "q": [float(v) for v in p.q[i]], "tip_ras": [float(v) for v in p.tip_ras[i]]}
-        if k != "via" and p.voxel[i][0] >= 0:
-            w["voxel"] = [int(v) for v in p.voxel[i]]
-        waypoints.append(w)
-    return {
-        "format": PLAN_FORMAT,
-        "version": PLAN_VERSION,
-        "vcpp_version": __version__,
-        "units": {"q": ["mm", "mm", "rad"], "tip_ras": "mm (RAS)", "voxel": "index [i, j, k] of the planning grid"},
-        "inputs": result.request.to_dict(),
-        "robot": ws.robot.to_dict(),
-        "robot_to_ras": ws.robot_to_ras.tolist(),
-        "grid": {"ijk_to_ras": ws.hematoma.ijk_to_ras.tolist(), "shape": list(ws.hematoma.shape)},
-        "entry_axis": {
+    voxel = np.asarray(p.voxel, np.int64).reshape(-1, 3).copy()
+    voxel[~p.visit_mask] = -1
+    return PlanDocument(
+        request=result.request, robot=ws.robot, robot_to_ras=ws.robot_to_ras, kind=list(p.kind),
+        q=np.asarray(p.q, float).reshape(-1, 3), tip_ras=np.asarray(p.tip_ras, float).reshape(-1, 3), voxel=voxel,
+        grid_ijk_to_ras=ws.hematoma.ijk_to_ras, grid_shape=tuple(ws.hematoma.shape),
+        entry_axis={
             "enters_ras": _maybe_list(ws.retraction_point_ras()),
             "leaves_ras": _maybe_list(ws.exit_point_ras()),
             "z_in_mm": _finite(ws.z_in),
             "z_out_mm": _finite(ws.z_out),
         },
-        "shell_width_mm": p.shell_width_mm,
-        "metrics": result.metrics,
-        "timing": result.timing,
-        "notes": list(p.notes),
-        "warnings": list(result.warnings),
-        "waypoints": waypoints,
-    }
+        shell_width_mm=p.shell_width_mm, metrics=result.metrics, timing=result.timing, notes=list(p.notes),
+        warnings=list(result.warnings))
 
 
 def _maybe_list(v):
@@ -117,7 +97,7 @@ def source_subgrid(result: PlanResult) -> tuple[np.ndarray, tuple[int, int, int]
 
 def on_source_grid(result: PlanResult, segments: list[SegmentOut]) -> tuple[np.ndarray, list[SegmentOut]] | None:
     """The segments resampled onto the input labelmap's own lattice (same geometry as the input)."""
-    from .grid import LabelImage, sample_onto
+    from ..volume.grid import LabelImage, sample_onto
 
     sub = source_subgrid(result)
     if sub is None:
@@ -185,7 +165,7 @@ def write_outputs(result: PlanResult, out_dir: str | os.PathLike, tube_at: list[
         "csv": out / f"{prefix}waypoints.csv",
         "vtp": out / f"{prefix}path.vtp",
     }
-    write_json(files["plan"], plan_document(result))
+    plan_document(result).write(files["plan"])
     labels = [f"{k}-{i}" for i, k in enumerate(p.kind)]
     write_markups(files["curve"], "Curve", p.tip_ras if len(p) else np.zeros((0, 3)), labels, "VCPP path")
     segments = coverage_segments(result)
@@ -212,33 +192,3 @@ def write_outputs(result: PlanResult, out_dir: str | os.PathLike, tube_at: list[
         files["picture"] = out / f"{prefix}path.png"
         plot_plans(files["picture"], [result])
     return files
-
-
-def load_plan(path: str | os.PathLike) -> dict:
-    """Read and validate a ``plan.json``: format, version, waypoint kinds and finite numbers."""
-    p = Path(path)
-    try:
-        doc = json.loads(p.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise VCPPError(f"plan file {p} does not exist") from None
-    except (OSError, ValueError) as exc:
-        raise VCPPError(f"{p} is not a readable plan file ({exc})") from None
-    if not isinstance(doc, dict) or doc.get("format") != PLAN_FORMAT:
-        raise VCPPError(f"{p} is not a VCPP plan (format must be '{PLAN_FORMAT}')")
-    if doc.get("version") != PLAN_VERSION:
-        raise VCPPError(f"{p} has plan version {doc.get('version')}; this VCPP reads version {PLAN_VERSION}")
-    wps = doc.get("waypoints")
-    if not isinstance(wps, list):
-        raise VCPPError(f"{p}: 'waypoints' must be a list")
-    for i, w in enumerate(wps):
-        try:
-            q = np.asarray(w["q"], float)
-            tip = np.asarray(w["tip_ras"], float)
-            kind = w["kind"]
-        except (KeyError, TypeError, ValueError):
-            raise VCPPError(f"{p}: waypoint {i} lacks a numeric 'q', 'tip_ras' or a 'kind'") from None
-        if q.shape != (3,) or tip.shape != (3,) or not (np.all(np.isfinite(q)) and np.all(np.isfinite(tip))):
-            raise VCPPError(f"{p}: waypoint {i} must have 3 finite q values and 3 finite tip_ras values")
-        if kind not in KINDS:
-            raise VCPPError(f"{p}: waypoint {i} has kind '{kind}', expected one of {KINDS}")
-    return doc

@@ -20,7 +20,7 @@ from typing import Iterator
 
 import numpy as np
 
-from .errors import VCPPError
+from ..errors import VCPPError
 
 HEADER = struct.Struct(">H12s20sQQQ")
 HEADER_SIZE = HEADER.size  # 58

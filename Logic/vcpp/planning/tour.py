@@ -17,18 +17,7 @@ from __future__ import annotations
 
 import numpy as np
 
-try:  # numba is optional: without it the same loop runs in plain Python
-    from numba import njit
-
-    HAVE_NUMBA = True
-except ImportError:  # pragma: no cover - exercised only where numba is missing
-    HAVE_NUMBA = False
-
-    def njit(*args, **kwargs):
-        def wrap(f):
-            return f
-
-        return wrap if not (args and callable(args[0])) else args[0]
+from ..jit import njit
 
 
 TIE_EPS = 1e-9

@@ -13,24 +13,23 @@ import os
 
 import numpy as np
 
-from .entry import transform_points
-from .errors import VCPPError
-from .grid import LabelImage, VoxelGrid, sample_onto
-from .metrics import tip_path_points, within_radius
-from .robot import Robot
-from .volume_io import SegmentOut, write_segmentation
+from ..robot.entry import transform_points
+from ..errors import VCPPError
+from ..volume.grid import LabelImage, VoxelGrid, sample_onto
+from ..planning.metrics import tip_path_points, within_radius
+from ..plan.document import PlanDocument
+from ..volume.io import SegmentOut, write_segmentation
 
 
-def tip_path_ras(plan_doc: dict, upto: int | None = None, step: float = 0.5) -> np.ndarray:
-    """RAS samples of the plan's tip path, up to and including waypoint ``upto`` (all by default)."""
-    robot = Robot.from_dict(plan_doc["robot"])
-    q = np.array([w["q"] for w in plan_doc["waypoints"]], float).reshape(-1, 3)
+def tip_path_ras(plan: PlanDocument, upto: int | None = None, step: float = 0.5) -> np.ndarray:
+    """RAS samples (mm) of the plan's tip path, up to and including waypoint ``upto`` (all by default),
+    at most ``step`` mm apart."""
+    q = plan.q
     if upto is not None:
         if not 0 <= upto < len(q):
             raise VCPPError(f"waypoint {upto} is not in the plan (0..{len(q) - 1})")
         q = q[: upto + 1]
-    m = np.array(plan_doc["robot_to_ras"], float)
-    return transform_points(m, tip_path_points(robot, q, step))
+    return transform_points(plan.robot_to_ras, tip_path_points(plan.robot, q, step))
 
 
 def aspirate(hematoma: VoxelGrid, path_ras: np.ndarray, radius_mm: float) -> VoxelGrid:
