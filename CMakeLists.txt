@@ -8,7 +8,7 @@ set(EXTENSION_HOMEPAGE "https://github.com/vcpp-ich/VCPP")
 set(EXTENSION_CATEGORY "IGT")
 set(EXTENSION_CONTRIBUTORS "VCPP developers")
 set(EXTENSION_DESCRIPTION "3-D volume coverage path planning for robot-assisted intracerebral hemorrhage evacuation with a concentric-tube aspiration robot: planning, OpenIGTLink robot link, pre/post-operative comparison and re-planning.")
-set(EXTENSION_ICONURL "https://raw.githubusercontent.com/vcpp-ich/VCPP/main/Resources/Icons/VCPPModule.png")
+set(EXTENSION_ICONURL "https://raw.githubusercontent.com/vcpp-ich/VCPP/main/VCPPModule/Resources/Icons/VCPPModule.png")
 set(EXTENSION_SCREENSHOTURLS "")
 set(EXTENSION_DEPENDS "NA") # Specified as a list or "NA" if no dependencies
 

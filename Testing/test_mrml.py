@@ -1,4 +1,4 @@
-"""Issue 7: the module's MRML adapters against Slicer's own libraries (slicer-core)."""
+"""The Slicer module's MRML adapters (VCPPModuleLib.mrml) against Slicer's own libraries (slicer-core)."""
 
 from __future__ import annotations
 
@@ -12,7 +12,7 @@ from conftest import PHANTOMS, rotation
 
 slicer = pytest.importorskip("slicer")
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "VCPPModule"))
-import vcpp_mrml as mm  # noqa: E402
+from VCPPModuleLib import mrml as mm  # noqa: E402
 
 from vcpp.volume.grid import VoxelGrid  # noqa: E402
 from vcpp.volume.markups import read_control_points, read_trajectory  # noqa: E402
@@ -118,7 +118,10 @@ def test_line_points_are_world_coordinates():
 
 
 def test_plan_shown_in_the_scene_and_curve_through_slicers_markups_storage(tmp_path):
-    from vcpp.planning.pipeline import PlanRequest, run_plan
+    from dataclasses import replace
+
+    from vcpp.plan.document import PlanRequest
+    from vcpp.planning.pipeline import plan_prepared, run_plan
 
     e, t = read_trajectory(PHANTOMS / "case7.trajectory.mrk.json")
     res = run_plan(PlanRequest(str(PHANTOMS / "case7.seg.nrrd"), tuple(e), tuple(t)))
@@ -130,6 +133,18 @@ def test_plan_shown_in_the_scene_and_curve_through_slicers_markups_storage(tmp_p
     assert all(nodes[k] is nodes2[k] for k in nodes)
     curve = nodes["curve"]
     assert curve.GetNumberOfControlPoints() == len(res.plan)
+    # named by the planner, a linear locked curve with no labels and nothing selected
+    assert curve.GetName() == "VCPP vcpp path"
+    assert curve.GetCurveTypeAsString(curve.GetCurveType()) == "linear" and curve.GetLocked()
+    assert not any(curve.GetNthControlPointSelected(i) for i in range(0, len(res.plan), 97))
+    assert not curve.GetDisplayNode().GetPointLabelsVisibility()
+    # the plan document is kept in the scene and reads back exactly
+    doc = mm.stored_plan(nodes["plan"])
+    assert np.array_equal(doc.q, res.plan.q) and doc.request == res.request
+    # a second planner gets nodes of its own
+    other = plan_prepared(res.request, res.prepared, replace(res.request.params, planner="layered"))
+    nodes3 = mm.show_plan(scene, other)
+    assert nodes3["curve"].GetName() == "VCPP layered path" and nodes3["curve"] is not curve
     st = slicer.vtkMRMLMarkupsJsonStorageNode()
     scene.AddNode(st)
     st.SetFileName(str(tmp_path / "curve.mrk.json"))
@@ -172,7 +187,7 @@ def test_ui_file_has_every_widget_and_parameter_the_module_uses():
     import xml.etree.ElementTree as ET
 
     root = Path(__file__).resolve().parents[1]
-    ui = ET.parse(root / "Resources" / "UI" / "VCPPModule.ui")
+    ui = ET.parse(root / "VCPPModule" / "Resources" / "UI" / "VCPPModule.ui")
     widgets = {w.get("name"): w.get("class") for w in ui.iter("widget")}
     bound = {}
     for w in ui.iter("widget"):
@@ -193,8 +208,9 @@ def test_ui_file_has_every_widget_and_parameter_the_module_uses():
     assert read <= params, read - params
     # CMake lists every Logic module
     cmake = (root / "VCPPModule" / "CMakeLists.txt").read_text()
-    for f in (root / "Logic" / "vcpp").glob("*.py"):
-        assert f"vcpp/{f.name}" in cmake, f.name
+    for f in (root / "Logic" / "vcpp").rglob("*.py"):
+        rel = f.relative_to(root / "Logic").as_posix()
+        assert re.search(rf"^\s+{re.escape(rel)}$", cmake, re.M), rel
 
 
 def test_sources_parse_as_python_3_9_for_slicer_5_8():
@@ -202,7 +218,7 @@ def test_sources_parse_as_python_3_9_for_slicer_5_8():
     import ast
 
     root = Path(__file__).resolve().parents[1]
-    files = list((root / "Logic" / "vcpp").glob("*.py")) + list((root / "VCPPModule").glob("*.py")) + \
+    files = list((root / "Logic" / "vcpp").rglob("*.py")) + list((root / "VCPPModule").rglob("*.py")) + \
         [root / "Resources" / "Scripts" / "vcpp_batch.py"]
     for f in files:
         src = f.read_text()

@@ -2,44 +2,19 @@
 set(MODULE_NAME VCPPModule)
 
 #-----------------------------------------------------------------------------
+# The module file and its helper package (Slicer loads every .py directly in a scripted
+# module's folder as a module: helpers live in VCPPModuleLib/).
 set(MODULE_PYTHON_SCRIPTS
   ${MODULE_NAME}.py
-  vcpp_mrml.py
+  VCPPModuleLib/__init__.py
+  VCPPModuleLib/mrml.py
   )
 
-# The Logic package (Logic/vcpp), installed beside the module as the package "vcpp".
-set(VCPP_LOGIC_SCRIPTS
-  vcpp/__init__.py
-  vcpp/__main__.py
-  vcpp/errors.py
-  vcpp/atomic.py
-  vcpp/grid.py
-  vcpp/volume_io.py
-  vcpp/margin.py
-  vcpp/phantoms.py
-  vcpp/markups.py
-  vcpp/robot.py
-  vcpp/entry.py
-  vcpp/checks.py
-  vcpp/tour.py
-  vcpp/reachability.py
-  vcpp/planner.py
-  vcpp/metrics.py
-  vcpp/pipeline.py
-  vcpp/plan_files.py
-  vcpp/render.py
-  vcpp/igtl.py
-  vcpp/robot_protocol.py
-  vcpp/robot_link.py
-  vcpp/controller.py
-  vcpp/comparison.py
-  vcpp/aspiration.py
-  vcpp/replan.py
-  vcpp/study.py
-  vcpp/cli.py
-  )
-
+# Resources beside the module file: self.resourcePath("UI/VCPPModule.ui") finds them the same
+# way in this source folder and in the built extension.
 set(MODULE_PYTHON_RESOURCES
+  Resources/Icons/${MODULE_NAME}.png
+  Resources/UI/${MODULE_NAME}.ui
   )
 
 #-----------------------------------------------------------------------------
@@ -50,6 +25,53 @@ slicerMacroBuildScriptedModule(
   WITH_GENERIC_TESTS
   )
 
+# The Logic package (Logic/vcpp), installed beside the module as the package "vcpp".
+set(VCPP_LOGIC_SCRIPTS
+  vcpp/__init__.py
+  vcpp/__main__.py
+  vcpp/atomic.py
+  vcpp/cli.py
+  vcpp/defaults.py
+  vcpp/errors.py
+  vcpp/jit.py
+  vcpp/link/__init__.py
+  vcpp/link/controller.py
+  vcpp/link/execution.py
+  vcpp/link/igtl.py
+  vcpp/link/protocol.py
+  vcpp/outputs/__init__.py
+  vcpp/outputs/files.py
+  vcpp/outputs/render.py
+  vcpp/plan/__init__.py
+  vcpp/plan/document.py
+  vcpp/plan/journal.py
+  vcpp/planning/__init__.py
+  vcpp/planning/layered.py
+  vcpp/planning/metrics.py
+  vcpp/planning/pipeline.py
+  vcpp/planning/planner.py
+  vcpp/planning/registry.py
+  vcpp/planning/tour.py
+  vcpp/planning/wavefront.py
+  vcpp/planning/workspace.py
+  vcpp/postop/__init__.py
+  vcpp/postop/aspiration.py
+  vcpp/postop/comparison.py
+  vcpp/postop/replan.py
+  vcpp/robot/__init__.py
+  vcpp/robot/checks.py
+  vcpp/robot/entry.py
+  vcpp/robot/kinematics.py
+  vcpp/study.py
+  vcpp/volume/__init__.py
+  vcpp/volume/grid.py
+  vcpp/volume/io.py
+  vcpp/volume/margin.py
+  vcpp/volume/markups.py
+  vcpp/volume/phantoms.py
+  vcpp/workflows.py
+  )
+
 ctkMacroCompilePythonScript(
   TARGET_NAME VCPPLogic
   SCRIPTS "${VCPP_LOGIC_SCRIPTS}"
@@ -58,10 +80,10 @@ ctkMacroCompilePythonScript(
   INSTALL_DIR ${Slicer_INSTALL_QTSCRIPTEDMODULES_LIB_DIR}
   )
 
-# Resources (UI, icon, the shipped phantoms for the self-test) from the top-level Resources folder
-set(VCPP_RESOURCES
-  UI/VCPPModule.ui
-  Icons/VCPPModule.png
+# The shipped data (phantoms for the demo and the self-test) and the headless batch script,
+# from the top-level Resources folder, into Resources/ beside the module and the vcpp package
+# (vcpp.volume.phantoms.shipped_phantoms_dir looks there).
+set(VCPP_SHARED_RESOURCES
   Phantoms/case1.seg.nrrd Phantoms/case1.trajectory.mrk.json
   Phantoms/case2.seg.nrrd Phantoms/case2.trajectory.mrk.json
   Phantoms/case3.seg.nrrd Phantoms/case3.trajectory.mrk.json
@@ -71,7 +93,7 @@ set(VCPP_RESOURCES
   Phantoms/case7.seg.nrrd Phantoms/case7.trajectory.mrk.json
   Scripts/vcpp_batch.py
   )
-foreach(res ${VCPP_RESOURCES})
+foreach(res ${VCPP_SHARED_RESOURCES})
   get_filename_component(res_dir ${res} DIRECTORY)
   configure_file(${CMAKE_CURRENT_SOURCE_DIR}/../Resources/${res}
     ${CMAKE_BINARY_DIR}/${Slicer_QTSCRIPTEDMODULES_LIB_DIR}/Resources/${res} COPYONLY)

@@ -1,15 +1,16 @@
 """VCPP: the 3D Slicer scripted module (GUI and the MRML side of the logic).
 
-The method lives in the ``vcpp`` package (``Logic/vcpp``, importable without
-Slicer); MRML <-> Logic conversions live in ``vcpp_mrml`` (tested on
-slicer-core). This file holds only the module description, the parameter
-node, the widget wiring and the self-test.
+The method lives in the ``vcpp`` package (installed beside this file in the built extension;
+from a source tree, ``PythonSlicer -m pip install -e /path/to/VCPP`` once). MRML <-> Logic
+conversions live in ``VCPPModuleLib.mrml`` (tested on slicer-core). This file holds only the
+module description, the parameter node, the widget wiring, a thin logic and the self-test.
+Resources (UI, icon) are found with ``self.resourcePath``: ``Resources/`` beside this file,
+in the source tree and in the built extension alike.
 """
 
 
 import os
 import queue
-import sys
 from typing import Annotated
 
 import qt
@@ -18,23 +19,6 @@ from slicer.parameterNodeWrapper import Choice, WithinRange, parameterNodeWrappe
 from slicer.ScriptedLoadableModule import (ScriptedLoadableModule, ScriptedLoadableModuleLogic,
                                            ScriptedLoadableModuleTest, ScriptedLoadableModuleWidget)
 from slicer.util import VTKObservationMixin
-
-HERE = os.path.dirname(os.path.abspath(__file__))
-# run from the source tree: the Logic package and the resources are beside this folder;
-# in the built extension they are installed next to this file
-if os.path.isdir(os.path.join(HERE, "..", "Logic", "vcpp")) and not os.path.isdir(os.path.join(HERE, "vcpp")):
-    sys.path.insert(0, os.path.normpath(os.path.join(HERE, "..", "Logic")))
-if HERE not in sys.path:
-    sys.path.insert(0, HERE)
-
-
-def resource(relative: str) -> str:
-    """A file of Resources/, installed beside the module or in the source tree's top level."""
-    for base in (os.path.join(HERE, "Resources"), os.path.join(HERE, "..", "Resources")):
-        path = os.path.normpath(os.path.join(base, relative))
-        if os.path.exists(path):
-            return path
-    raise FileNotFoundError(f"VCPP resource {relative} not found next to {HERE}")
 
 
 PYTHON_DEPENDENCIES = {"nrrd": "pynrrd", "nibabel": "nibabel", "trimesh": "trimesh", "numba": "numba",
@@ -62,9 +46,7 @@ class VCPPModule(ScriptedLoadableModule):
         parent.categories = ["IGT"]
         parent.dependencies = ["Segmentations", "Markups"]
         parent.contributors = ["VCPP developers"]
-        icon = os.path.join(HERE, "Resources", "Icons", "VCPPModule.png")
-        if os.path.exists(icon):
-            parent.icon = qt.QIcon(icon)
+        # the icon is Resources/Icons/VCPPModule.png, which Slicer finds by the module's name
         parent.helpText = (
             "3-D volume coverage path planning for robot-assisted intracerebral hemorrhage evacuation with a "
             "two-tube concentric-tube aspiration robot: choose the hematoma segment and the trajectory, compare "
@@ -77,22 +59,31 @@ class VCPPModule(ScriptedLoadableModule):
             "robot protocol of Tokuda et al. (OpenIGTLink).")
 
 
+try:  # the Logic package: beside this file in the extension, pip-installed for a source tree
+    from vcpp import defaults
+    from vcpp.planning.registry import planner_names
+except ImportError as exc:  # pragma: no cover - only inside a Slicer without the package
+    raise ImportError("VCPP's Logic package 'vcpp' is missing: build the extension, or from a source tree run "
+                      "'PythonSlicer -m pip install -e /path/to/VCPP' once") from exc
+
+
 @parameterNodeWrapper
 class VCPPParameterNode:
     segmentation: slicer.vtkMRMLSegmentationNode
     trajectory: slicer.vtkMRMLMarkupsLineNode
     postSegmentation: slicer.vtkMRMLSegmentationNode
-    tube: Annotated[str, Choice(["r17", "r19", "r21", "r23", "paper-physical", "custom"])] = "r17"
+    plan: slicer.vtkMRMLTextNode  # the plan document (plan.json) the last Plan kept in the scene
+    tube: Annotated[str, Choice(["r17", "r19", "r21", "r23", "paper-physical", "custom"])] = defaults.TUBE
     radius: Annotated[float, WithinRange(5.0, 60.0)] = 17.0
-    margin: Annotated[float, WithinRange(0.0, 20.0)] = 5.0
-    voxelSize: Annotated[float, WithinRange(0.25, 4.0)] = 1.0
-    planner: Annotated[str, Choice(["vcpp", "layered"])] = "vcpp"
-    weightBeta1: Annotated[float, WithinRange(0.0, 1.0)] = 0.7
-    weightBeta2: Annotated[float, WithinRange(0.0, 1.0)] = 0.15
-    weightAlpha: Annotated[float, WithinRange(0.0, 1.0)] = 0.15
-    seed: int = 0
-    host: str = "127.0.0.1"
-    port: Annotated[int, WithinRange(1, 65535)] = 18944
+    margin: Annotated[float, WithinRange(0.0, 20.0)] = defaults.MARGIN_MM
+    voxelSize: Annotated[float, WithinRange(0.25, 4.0)] = defaults.VOXEL_SIZE_MM
+    planner: Annotated[str, Choice(list(planner_names()))] = defaults.PLANNER
+    weightBeta1: Annotated[float, WithinRange(0.0, 1.0)] = defaults.WEIGHTS[0]
+    weightBeta2: Annotated[float, WithinRange(0.0, 1.0)] = defaults.WEIGHTS[1]
+    weightAlpha: Annotated[float, WithinRange(0.0, 1.0)] = defaults.WEIGHTS[2]
+    seed: int = defaults.SEED
+    host: str = defaults.HOST
+    port: Annotated[int, WithinRange(1, 65535)] = defaults.PORT
 
 
 class VCPPModuleWidget(ScriptedLoadableModuleWidget, VTKObservationMixin):
@@ -109,7 +100,7 @@ class VCPPModuleWidget(ScriptedLoadableModuleWidget, VTKObservationMixin):
     def setup(self) -> None:
         ScriptedLoadableModuleWidget.setup(self)
         ensure_dependencies()
-        uiWidget = slicer.util.loadUI(resource("UI/VCPPModule.ui"))
+        uiWidget = slicer.util.loadUI(self.resourcePath("UI/VCPPModule.ui"))
         self.layout.addWidget(uiWidget)
         self.ui = slicer.util.childWidgetVariables(uiWidget)
         uiWidget.setMRMLScene(slicer.mrmlScene)
@@ -126,15 +117,27 @@ class VCPPModuleWidget(ScriptedLoadableModuleWidget, VTKObservationMixin):
         self.ui.replanButton.connect("clicked(bool)", self.onReplan)
         self.ui.waypointSlider.connect("valueChanged(int)", self.onWaypoint)
         self.addObserver(slicer.mrmlScene, slicer.mrmlScene.StartCloseEvent, self.onSceneStartClose)
+        self.addObserver(slicer.mrmlScene, slicer.mrmlScene.EndCloseEvent, self.onSceneEndClose)
         self.initializeParameterNode()
 
     def cleanup(self) -> None:
         self.onStop()
         self.removeObservers()
 
+    def enter(self) -> None:
+        self.initializeParameterNode()
+
+    def exit(self) -> None:
+        # the widgets stop following the parameter node while the module is not shown
+        self.setParameterNode(None)
+
     def onSceneStartClose(self, caller, event) -> None:
         self.onStop()
         self.setParameterNode(None)
+
+    def onSceneEndClose(self, caller, event) -> None:
+        if self.parent.isEntered:
+            self.initializeParameterNode()
 
     def initializeParameterNode(self) -> None:
         self.setParameterNode(self.logic.getParameterNode())
@@ -145,6 +148,8 @@ class VCPPModuleWidget(ScriptedLoadableModuleWidget, VTKObservationMixin):
         self._parameterNode = node
         if node:
             self._parameterNodeGuiTag = node.connectGui(self.ui)
+        else:
+            self._parameterNodeGuiTag = None
 
     # ------------------------------------------------------------ actions --
     def _segment_id(self) -> str:
@@ -175,11 +180,14 @@ class VCPPModuleWidget(ScriptedLoadableModuleWidget, VTKObservationMixin):
                                         f"distQ {res.metrics['dist_q']:.0f}, planned in {res.metrics['planning_time_s']:.2f} s")
 
     def onWaypoint(self, index: int) -> None:
-        if self.logic.lastResult is not None:
-            self.logic.showTubeAt(index)
+        if self._parameterNode and self._parameterNode.plan:
+            self._run("show the tube", lambda: self.logic.showTubeAt(self._parameterNode, index))
 
     def onExecute(self) -> None:
-        ex = self._run("start the execution", lambda: self.logic.startExecution(self._parameterNode))
+        journal = self.logic.journalPath(self._parameterNode)
+        resume = bool(journal and os.path.exists(journal)
+                      and slicer.util.confirmYesNoDisplay("Resume the interrupted execution of this plan?"))
+        ex = self._run("start the execution", lambda: self.logic.startExecution(self._parameterNode, resume))
         if ex:
             self._execution = ex
             self.ui.progressBar.value = 0
@@ -200,7 +208,7 @@ class VCPPModuleWidget(ScriptedLoadableModuleWidget, VTKObservationMixin):
                 self.ui.progressBar.value = ev.reached
             self.ui.statusLabel.text = f"{ev.kind}: {ev.message or f'{ev.reached}/{ev.total} waypoints'}"
             if ev.q is not None:
-                self.logic.showRobotAt(ev.q)
+                self.logic.showRobotAt(self._parameterNode, ev.q)
             if ev.kind in ("done", "stopped", "failed"):
                 self._execution = None
                 self._timer.stop()
@@ -224,46 +232,40 @@ class VCPPModuleWidget(ScriptedLoadableModuleWidget, VTKObservationMixin):
 
 
 class VCPPModuleLogic(ScriptedLoadableModuleLogic):
-    """Converts MRML to the vcpp package's types and back; no planning logic of its own."""
-
-    def __init__(self) -> None:
-        ScriptedLoadableModuleLogic.__init__(self)
-        self.lastResult = None
-        self.lastPlanPath = None
+    """Converts MRML to the vcpp package's types and back; no planning logic and no dialogs of its
+    own. Results live in the scene: the plan document in a text node the parameter node refers to,
+    the path, coverage, tube and metrics in nodes named by the planner."""
 
     def getParameterNode(self):
         return VCPPParameterNode(super().getParameterNode())
 
-    def _request(self, p, hematoma=None):
-        import vcpp_mrml as mm
-        from vcpp.planning.pipeline import PlanRequest
-        from vcpp.plan.document import PlannerParams
-        from vcpp.robot.kinematics import robot_by_name, robot_with_radius
+    def _request(self, p):
+        from VCPPModuleLib import mrml
+        from vcpp.plan.document import PlannerParams, PlanRequest
+        from vcpp.robot.kinematics import resolve_robot
 
-        entry, target = mm.line_points(p.trajectory)
-        robot = robot_with_radius(p.radius) if p.tube == "custom" else robot_by_name(p.tube)
+        entry, target = mrml.line_points(p.trajectory)
+        robot = resolve_robot(radius=p.radius) if p.tube == "custom" else resolve_robot(p.tube)
         params = PlannerParams(planner=p.planner, weights=(p.weightBeta1, p.weightBeta2, p.weightAlpha), seed=p.seed)
         return PlanRequest(input=p.segmentation.GetName() if p.segmentation else "", entry_ras=tuple(entry),
                            target_ras=tuple(target), robot=robot, voxel_size=p.voxelSize, margin_mm=p.margin,
                            params=params)
 
     def _hematoma(self, p, segment_id):
-        import vcpp_mrml as mm
+        from VCPPModuleLib import mrml
 
-        return mm.segment_to_hematoma(p.segmentation, segment_id, p.voxelSize)
+        return mrml.segment_to_hematoma(p.segmentation, segment_id, p.voxelSize)
 
     def plan(self, p, segment_id):
-        from vcpp.planning.pipeline import plan_prepared, prepare
-        from vcpp.outputs.files import write_outputs
-        import vcpp_mrml as mm
+        """Plan the segment with the parameter node's settings; show it and keep its document in the scene."""
+        from VCPPModuleLib import mrml
+        from vcpp.planning.pipeline import plan_prepared, prepare, warm_up
 
         request = self._request(p)
+        warm_up()
         result = plan_prepared(request, prepare(request, hematoma=self._hematoma(p, segment_id)))
-        mm.show_plan(slicer.mrmlScene, result)
-        folder = os.path.join(slicer.app.temporaryPath, "VCPP")
-        os.makedirs(folder, exist_ok=True)
-        self.lastPlanPath = str(write_outputs(result, folder, picture=False)["plan"])
-        self.lastResult = result
+        nodes = mrml.show_plan(slicer.mrmlScene, result)
+        p.plan = nodes["plan"]
         return result
 
     def surveyTubes(self, p, segment_id):
@@ -277,77 +279,76 @@ class VCPPModuleLogic(ScriptedLoadableModuleLogic):
             r["recommended"] = r["tube"] == best["tube"]
         return rows
 
-    def showTubeAt(self, index: int) -> None:
-        import vcpp_mrml as mm
-
-        ws = self.lastResult.prepared.workspace
-        model = mm.get_or_add(slicer.mrmlScene, "vtkMRMLModelNode", "VCPP tube")
-        model.SetAndObservePolyData(mm.tube_polydata(ws.robot, ws.robot_to_ras, self.lastResult.plan.q[index]))
-
-    def showRobotAt(self, q) -> None:
+    def _show_tube(self, p, name: str, q) -> None:
         import numpy as np
 
-        import vcpp_mrml as mm
+        from VCPPModuleLib import mrml
 
-        if self.lastResult is None:
-            return
-        ws = self.lastResult.prepared.workspace
-        model = mm.get_or_add(slicer.mrmlScene, "vtkMRMLModelNode", "VCPP robot (current)")
-        model.SetAndObservePolyData(mm.tube_polydata(ws.robot, ws.robot_to_ras, np.asarray(q)))
+        doc = mrml.stored_plan(p.plan)
+        model = mrml.get_or_add(slicer.mrmlScene, "vtkMRMLModelNode", name)
+        model.SetAndObservePolyData(mrml.tube_polydata(doc.robot, doc.robot_to_ras, np.asarray(q, float)))
 
-    def startExecution(self, p):
+    def showTubeAt(self, p, index: int) -> None:
+        from VCPPModuleLib import mrml
+
+        doc = mrml.stored_plan(p.plan)
+        self._show_tube(p, f"{p.plan.GetName()[:-len(' plan')]} tube", doc.q[min(max(index, 0), len(doc) - 1)])
+
+    def showRobotAt(self, p, q) -> None:
+        if p.plan is not None:
+            self._show_tube(p, "VCPP robot (current)", q)
+
+    def journalPath(self, p):
+        """The execution journal of the chosen plan (one per plan, in Slicer's temporary folder)."""
+        from VCPPModuleLib import mrml
+
+        if p is None or p.plan is None:
+            return None
+        return os.path.join(slicer.app.temporaryPath, "VCPP", f"journal-{mrml.stored_plan(p.plan).plan_id}.jsonl")
+
+    def startExecution(self, p, resume: bool = False):
+        """Start executing the chosen plan in a background thread; ``resume`` continues its journal."""
+        from VCPPModuleLib import mrml
         from vcpp.link.execution import PlanExecution
 
-        if not self.lastPlanPath:
-            raise ValueError("plan first")
-        journal = os.path.join(slicer.app.temporaryPath, "VCPP", "journal.jsonl")
-        resume = os.path.exists(journal) and slicer.util.confirmYesNoDisplay("Resume the interrupted execution?")
+        doc = mrml.stored_plan(p.plan)
+        folder = os.path.join(slicer.app.temporaryPath, "VCPP")
+        os.makedirs(folder, exist_ok=True)
+        plan_path = doc.write(os.path.join(folder, f"plan-{doc.plan_id}.json"))  # the link reads a file, as the CLI
+        journal = self.journalPath(p)
         if os.path.exists(journal) and not resume:
             os.remove(journal)
-        return PlanExecution(self.lastPlanPath, p.host, p.port, journal=journal, resume=resume).start()
+        return PlanExecution(plan_path, p.host, p.port, journal=journal, resume=resume).start()
 
-    def _segment_file(self, segmentation_node, segment_id, name: str) -> str:
-        """A segment as a .seg.nrrd the Logic reads (through our writer: the segment's own geometry)."""
-        import vcpp_mrml as mm
-        from vcpp.volume.io import SegmentOut, write_segmentation
+    def currentConfiguration(self, p):
+        """Where the robot is: the last waypoint the journal of the chosen plan records (its start if none)."""
+        from VCPPModuleLib import mrml
+        from vcpp.postop.replan import current_q_from_journal
 
-        image = mm.segment_label_image(segmentation_node, segment_id)
-        path = os.path.join(slicer.app.temporaryPath, "VCPP", f"{name}.seg.nrrd")
-        os.makedirs(os.path.dirname(path), exist_ok=True)
-        write_segmentation(path, image.ijk_to_ras, [SegmentOut("Hematoma", image.data > 0)])
-        return path
+        doc = mrml.stored_plan(p.plan)
+        journal = self.journalPath(p)
+        return current_q_from_journal(journal, doc) if os.path.exists(journal) else doc.q[0].copy()
 
     def compare(self, p, segment_id, post_segment_id):
-        import json
-
-        import vcpp_mrml as mm
+        """Pre- vs post-op on the plan's grid, in memory; the comparison's segments go into the scene."""
+        from VCPPModuleLib import mrml
         from vcpp.postop.comparison import compare
 
-        if self.lastPlanPath is None:
-            raise ValueError("plan first: the comparison is on the plan's grid")
-        doc = json.load(open(self.lastPlanPath))
-        pre_path = doc["inputs"]["input"]
-        if not os.path.exists(pre_path):
-            pre_path = self._segment_file(p.segmentation, segment_id, "pre")
-            doc = None
-        cmp = compare(pre_path, self._segment_file(p.postSegmentation, post_segment_id, "post"), doc)
-        mm.show_comparison(slicer.mrmlScene, cmp)
+        doc = mrml.stored_plan(p.plan)
+        pre = self._hematoma(p, segment_id)
+        cmp = compare(pre, mrml.segment_structure(p.postSegmentation, post_segment_id), doc)
+        mrml.show_comparison(slicer.mrmlScene, cmp)
         return cmp.report()
 
     def replan(self, p, post_segment_id):
-        import json
+        """Re-plan the residual from the robot's current configuration; shown as a new plan."""
+        from VCPPModuleLib import mrml
+        from vcpp.postop.replan import replan
 
-        import numpy as np
-
-        import vcpp_mrml as mm
-        from vcpp.postop.replan import current_q_from_journal, replan
-
-        doc = json.load(open(self.lastPlanPath))
-        journal = os.path.join(slicer.app.temporaryPath, "VCPP", "journal.jsonl")
-        q = current_q_from_journal(journal, doc) if os.path.exists(journal) else np.array(doc["waypoints"][0]["q"])
-        rr = replan(doc, self._segment_file(p.postSegmentation, post_segment_id, "post"), q)
+        doc = mrml.stored_plan(p.plan)
+        rr = replan(doc, mrml.segment_structure(p.postSegmentation, post_segment_id), self.currentConfiguration(p))
         if rr.status == "planned":
-            mm.show_plan(slicer.mrmlScene, rr.result, prefix="VCPP re-plan")
+            mrml.show_plan(slicer.mrmlScene, rr.result, prefix="VCPP re-plan")
         return rr
 
 
@@ -364,10 +365,12 @@ class VCPPModuleTest(ScriptedLoadableModuleTest):
     def test_plan_compare_replan(self):
         import numpy as np
 
+        from VCPPModuleLib import mrml
         from vcpp.postop.aspiration import aspirate, tip_path_ras, write_scan
         from vcpp.volume.markups import read_trajectory
+        from vcpp.volume.phantoms import shipped_phantoms_dir
 
-        phantoms = resource("Phantoms")
+        phantoms = str(shipped_phantoms_dir())
         seg = slicer.util.loadSegmentation(os.path.join(phantoms, "case7.seg.nrrd"))
         entry, target = read_trajectory(os.path.join(phantoms, "case7.trajectory.mrk.json"))
         line = slicer.mrmlScene.AddNewNodeByClass("vtkMRMLMarkupsLineNode", "Trajectory")
@@ -382,16 +385,21 @@ class VCPPModuleTest(ScriptedLoadableModuleTest):
         n = slicer.mrmlScene.GetNumberOfNodes()
         logic.plan(p, sid)
         self.assertEqual(slicer.mrmlScene.GetNumberOfNodes(), n)  # no duplicated nodes
-        doc_post = os.path.join(slicer.app.temporaryPath, "VCPP", "selftest_post.seg.nrrd")
-        import json
-
-        doc = json.load(open(logic.lastPlanPath))
-        write_scan(doc_post, aspirate(res.prepared.workspace.hematoma, tip_path_ras(doc, len(doc["waypoints"]) // 3), 2.0))
-        post = slicer.util.loadSegmentation(doc_post)
+        doc = mrml.stored_plan(p.plan)
+        self.assertEqual(len(doc), len(res.plan))
+        # a third of the plan aspirated with 2 mm: what the comparison removes is what the model removed
+        hematoma = res.prepared.workspace.hematoma
+        post_grid = aspirate(hematoma, tip_path_ras(doc, len(doc) // 3), 2.0)
+        expected_removed_ml = float((hematoma.mask & ~post_grid.mask).sum()) * hematoma.voxel_size ** 3 / 1000
+        post_path = os.path.join(slicer.app.temporaryPath, "VCPP", "selftest_post.seg.nrrd")
+        write_scan(post_path, post_grid, oblique=False)
+        post = slicer.util.loadSegmentation(post_path)
         p.postSegmentation = post
         rep = logic.compare(p, sid, post.GetSegmentation().GetNthSegmentID(0))
-        self.assertGreater(rep["removed_ml"], 0.1)
+        self.assertAlmostEqual(rep["removed_ml"], expected_removed_ml, delta=0.02 * expected_removed_ml + 0.01)
+        self.assertAlmostEqual(rep["residual_ml"], post_grid.volume_ml, delta=0.02 * post_grid.volume_ml + 0.01)
         rr = logic.replan(p, post.GetSegmentation().GetNthSegmentID(0))
-        self.assertIn(rr.status, ("planned", "nothing-left"))
-        self.assertTrue(np.isfinite(rep["residual_ml"]))
+        self.assertEqual(rr.status, "planned")
+        self.assertTrue(np.allclose(rr.result.plan.q[0], doc.q[0]))  # it starts where the robot is
+        self.assertLess(rr.result.metrics["voxels"], res.metrics["voxels"])  # only the residual
         self.delayDisplay("VCPP self-test passed")

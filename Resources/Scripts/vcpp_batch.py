@@ -19,8 +19,10 @@ import sys
 from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
-for extra in (HERE.parent.parent / "VCPPModule", HERE.parent.parent / "Logic", HERE.parent.parent):
-    if extra.is_dir() and str(extra) not in sys.path:
+# the module's helper package VCPPModuleLib: in the source tree under VCPPModule/, in the built
+# extension beside Resources/ (inside Slicer the module folder is on the path already)
+for extra in (HERE.parent.parent / "VCPPModule", HERE.parent.parent):
+    if (extra / "VCPPModuleLib").is_dir() and str(extra) not in sys.path:
         sys.path.insert(0, str(extra))
 
 
@@ -60,17 +62,18 @@ def register_converters():
 
 
 def plan_case(scene, seg_path: Path, traj_path: Path, out: Path, radius: float | None) -> dict:
-    import vcpp_mrml as mm
-    from vcpp.planning.pipeline import PlanRequest, plan_prepared, prepare
+    from VCPPModuleLib import mrml as mm
     from vcpp.outputs.files import write_outputs
-    from vcpp.robot.kinematics import robot_by_name, robot_with_radius
+    from vcpp.plan.document import PlanRequest
+    from vcpp.planning.pipeline import plan_prepared, prepare
+    from vcpp.robot.kinematics import resolve_robot
 
     seg = load_segmentation(scene, seg_path)
     line = load_line(scene, traj_path)
     sid = seg.GetSegmentation().GetNthSegmentID(0)
     hem = mm.segment_to_hematoma(seg, sid)
     entry, target = mm.line_points(line)
-    robot = robot_with_radius(radius) if radius else robot_by_name("r17")
+    robot = resolve_robot(radius=radius)
     req = PlanRequest(str(seg_path), tuple(entry), tuple(target), robot=robot)
     res = plan_prepared(req, prepare(req, hematoma=hem))
     mm.show_plan(scene, res, prefix=f"{seg.GetName()} VCPP")

@@ -13,8 +13,9 @@ from __future__ import annotations
 import numpy as np
 
 from vcpp.errors import VCPPError
+from vcpp.plan.document import PlanDocument
 from vcpp.volume.grid import LabelImage, resample_isotropic, select_component
-from vcpp.volume.io import LoadedVolume
+from vcpp.volume.io import LoadedVolume, Structure
 
 
 def _slicer():
@@ -91,6 +92,15 @@ def segment_to_hematoma(segmentation_node, segment_id: str, voxel_size: float = 
                         (image.ijk_to_ras, tuple(image.data.shape)))
 
 
+def segment_structure(segmentation_node, segment_id: str) -> Structure:
+    """A segment as the comparison and the re-planner read a file (:func:`vcpp.volume.io.read_structure`),
+    in memory: no temporary file."""
+    image = segment_label_image(segmentation_node, segment_id)
+    source_ml = float(image.data.sum() * abs(np.linalg.det(image.ijk_to_ras[:3, :3])) / 1000)
+    name = segmentation_node.GetSegmentation().GetSegment(segment_id).GetName()
+    return Structure("labelmap", image, source_ml, {"file": f"{segmentation_node.GetName()}/{name}", "segment": name})
+
+
 def line_points(line_node) -> tuple[np.ndarray, np.ndarray]:
     """(entry, target) in world RAS from a markups line (or any markup with two points)."""
     if line_node is None or line_node.GetNumberOfControlPoints() != 2:
@@ -140,13 +150,23 @@ def set_segment(segmentation_node, name: str, mask: np.ndarray, ijk_to_ras: np.n
 
 
 def set_curve(curve_node, points_ras: np.ndarray) -> None:
-    """The control points of a markups curve (world RAS), replacing the old ones."""
+    """The control points of a markups curve (world RAS), replacing the old ones: a linear, locked
+    curve without point labels or selection (a plan has thousands of points; none is to be edited)."""
+    from vtkmodules.util.numpy_support import numpy_to_vtk
     from vtkmodules.vtkCommonCore import vtkPoints
 
     pts = vtkPoints()
-    for p in np.asarray(points_ras, float).reshape(-1, 3):
-        pts.InsertNextPoint(*p)
+    pts.SetData(numpy_to_vtk(np.ascontiguousarray(np.asarray(points_ras, float).reshape(-1, 3)), deep=True))
+    was = curve_node.StartModify()
+    curve_node.SetCurveTypeToLinear()
     curve_node.SetControlPointPositionsWorld(pts)
+    for i in range(curve_node.GetNumberOfControlPoints()):
+        curve_node.SetNthControlPointSelected(i, False)
+    curve_node.SetLocked(True)
+    curve_node.EndModify(was)
+    if curve_node.GetDisplayNode() is None:
+        curve_node.CreateDefaultDisplayNodes()
+    curve_node.GetDisplayNode().SetPointLabelsVisibility(False)
 
 
 def set_table(table_node, rows: list[tuple[str, str]]) -> None:
@@ -194,11 +214,31 @@ def tube_polydata(robot, robot_to_ras: np.ndarray, q: np.ndarray, radius_mm: flo
     return tube.GetOutput()
 
 
+def store_plan(text_node, doc: PlanDocument) -> None:
+    """Keep the plan document (``plan.json`` text) in the scene, in a text node."""
+    text_node.SetText(doc.dumps())
+
+
+def stored_plan(text_node) -> PlanDocument:
+    """The plan document kept in a text node by :func:`store_plan`, validated."""
+    import json
+
+    if text_node is None or not text_node.GetText():
+        raise VCPPError("there is no plan in the scene yet: plan first")
+    try:
+        raw = json.loads(text_node.GetText())
+    except ValueError as exc:
+        raise VCPPError(f"the plan kept in '{text_node.GetName()}' is damaged ({exc}): plan again") from None
+    return PlanDocument.from_dict(raw, text_node.GetName())
+
+
 def show_plan(scene, result, waypoint: int = -1, prefix: str = "VCPP") -> dict:
-    """Curve, coverage segments, tube model and metrics table of a :class:`vcpp.planning.pipeline.PlanResult`."""
-    from vcpp.outputs.files import coverage_segments
+    """Curve, coverage segments, tube model, metrics table and the plan document (a text node) of a
+    :class:`vcpp.planning.pipeline.PlanResult`; nodes are named by the planner and reused."""
+    from vcpp.outputs.files import coverage_segments, plan_document
 
     ws = result.prepared.workspace
+    prefix = f"{prefix} {result.plan.params.planner}"
     curve = get_or_add(scene, "vtkMRMLMarkupsCurveNode", f"{prefix} path")
     set_curve(curve, result.plan.tip_ras)
     seg_node = get_or_add(scene, "vtkMRMLSegmentationNode", f"{prefix} coverage")
@@ -212,7 +252,9 @@ def show_plan(scene, result, waypoint: int = -1, prefix: str = "VCPP") -> dict:
             "est_time_s", "swept_coverage", "predicted_residual_ml", "planning_time_s")
     set_table(table, [(k, f"{result.metrics[k]:.4g}" if isinstance(result.metrics[k], float) else result.metrics[k])
                       for k in keys])
-    return {"curve": curve, "segmentation": seg_node, "model": model, "table": table}
+    plan_node = get_or_add(scene, "vtkMRMLTextNode", f"{prefix} plan")
+    store_plan(plan_node, plan_document(result))
+    return {"curve": curve, "segmentation": seg_node, "model": model, "table": table, "plan": plan_node}
 
 
 def show_comparison(scene, comparison, name: str = "VCPP comparison"):
