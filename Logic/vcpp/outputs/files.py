@@ -6,8 +6,6 @@ Every file is written atomically: a reader never sees half a plan.
 
 from __future__ import annotations
 
-import csv
-import io
 import os
 from pathlib import Path
 
@@ -52,14 +50,15 @@ def _finite(v: float):
 
 
 def waypoints_csv(result: PlanResult) -> str:
-    buf = io.StringIO()
-    w = csv.writer(buf, lineterminator="\n")
-    w.writerow(["index", "kind", "beta1_mm", "beta2_mm", "alpha_rad", "tip_r_mm", "tip_a_mm", "tip_s_mm", "voxel_i", "voxel_j", "voxel_k"])
+    """The waypoints as CSV text: index, kind, q (mm, mm, rad), tip (RAS mm), planning-grid voxel."""
     p = result.plan
-    for i, k in enumerate(p.kind):
-        vox = ["", "", ""] if (k == "via" or p.voxel[i][0] < 0) else [int(v) for v in p.voxel[i]]
-        w.writerow([i, k, *(f"{v:.6f}" for v in p.q[i]), *(f"{v:.4f}" for v in p.tip_ras[i]), *vox])
-    return buf.getvalue()
+    header = "index,kind,beta1_mm,beta2_mm,alpha_rad,tip_r_mm,tip_a_mm,tip_s_mm,voxel_i,voxel_j,voxel_k\n"
+    visit = p.visit_mask if len(p) else np.zeros(0, bool)
+    rows = []
+    for i, (k, q, t, v, vis) in enumerate(zip(p.kind, p.q.tolist(), p.tip_ras.tolist(), p.voxel.tolist(), visit.tolist())):
+        vox = "%d,%d,%d" % tuple(v) if (vis and k != "via") else ",,"
+        rows.append("%d,%s,%.6f,%.6f,%.6f,%.4f,%.4f,%.4f,%s\n" % (i, k, *q, *t, vox))
+    return header + "".join(rows)
 
 
 def coverage_segments(result: PlanResult) -> list[SegmentOut]:
@@ -96,16 +95,17 @@ def source_subgrid(result: PlanResult) -> tuple[np.ndarray, tuple[int, int, int]
 
 
 def on_source_grid(result: PlanResult, segments: list[SegmentOut]) -> tuple[np.ndarray, list[SegmentOut]] | None:
-    """The segments resampled onto the input labelmap's own lattice (same geometry as the input)."""
-    from ..volume.grid import LabelImage, sample_onto
+    """The segments resampled onto the input labelmap's own lattice (same geometry as the input),
+    all in one pass over the part of that lattice the planning grid covers."""
+    from ..volume.grid import sample_masks_onto
 
     sub = source_subgrid(result)
     if sub is None:
         return None
     m, shape = sub
     plan_m = result.prepared.workspace.hematoma.ijk_to_ras
-    return m, [SegmentOut(s.name, sample_onto(LabelImage(s.mask.astype(np.uint8), plan_m), 1, m, shape), s.color)
-               for s in segments]
+    masks = sample_masks_onto([s.mask for s in segments], plan_m, m, shape)
+    return m, [SegmentOut(s.name, mask, s.color) for s, mask in zip(segments, masks)]
 
 
 def tube_polydata_points(robot: Robot, robot_to_ras: np.ndarray, q: np.ndarray, step: float = 0.5) -> np.ndarray:
@@ -117,24 +117,22 @@ def write_vtp(path: str | os.PathLike, lines: list[np.ndarray], names: list[str]
     """Polylines (RAS mm) as VTK XML polydata with a ``part`` cell array naming each (LPS-free: VTK is RAS here)."""
     from vtkmodules.util.numpy_support import numpy_to_vtk
     from vtkmodules.vtkCommonCore import vtkIntArray, vtkPoints
-    from vtkmodules.vtkCommonDataModel import vtkCellArray, vtkPolyData, vtkPolyLine
+    from vtkmodules.vtkCommonDataModel import vtkCellArray, vtkPolyData
     from vtkmodules.vtkIOXML import vtkXMLPolyDataWriter
+
+    from vtkmodules.util.numpy_support import numpy_to_vtkIdTypeArray
 
     pts = vtkPoints()
     allp = np.vstack(lines) if lines else np.zeros((0, 3))
     pts.SetData(numpy_to_vtk(np.ascontiguousarray(allp, float), deep=True))
+    # one polyline per part: offsets and connectivity as arrays (no per-point Python loop)
+    sizes = np.array([len(line) for line in lines], np.int64)
+    offsets = np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64)
     cells = vtkCellArray()
-    part = vtkIntArray()
+    cells.SetData(numpy_to_vtkIdTypeArray(offsets, deep=True),
+                  numpy_to_vtkIdTypeArray(np.arange(offsets[-1], dtype=np.int64), deep=True))
+    part = numpy_to_vtk(np.arange(len(lines), dtype=np.int32), deep=True, array_type=vtkIntArray().GetDataType())
     part.SetName("part")
-    off = 0
-    for n, line in enumerate(lines):
-        pl = vtkPolyLine()
-        pl.GetPointIds().SetNumberOfIds(len(line))
-        for j in range(len(line)):
-            pl.GetPointIds().SetId(j, off + j)
-        cells.InsertNextCell(pl)
-        part.InsertNextValue(n)
-        off += len(line)
     poly = vtkPolyData()
     poly.SetPoints(pts)
     poly.SetLines(cells)

@@ -1,9 +1,10 @@
 """Pictures of plans: the tip path over the hematoma in three projections, one row per plan (PNG).
 
 Each panel projects along one RAS axis: the hematoma's silhouette (light brown), the
-margin-shrunk volume (darker), and the tip path coloured from the start (dark blue)
-to the end (yellow); moves through intermediate configurations are grey. The start
-is a red star.
+margin-shrunk volume (darker), and the waypoints coloured from the start (dark blue)
+to the end (yellow) over a thin line of the path; intermediate (via) configurations are
+grey crosses. The start is a red star. A colour bar gives the order, a legend the
+symbols, letters at the panel edges the patient directions.
 """
 
 from __future__ import annotations
@@ -36,22 +37,40 @@ def _silhouette(grid, drop: int, res: float):
     return img, extent
 
 
+#: Letters at the low and high end of each RAS axis.
+_ENDS = {"R": ("L", "R"), "A": ("P", "A"), "S": ("I", "S")}
+
+
+def orientation_letters(ax, h: str, v: str) -> None:
+    """Patient-direction letters at the panel edges (L/R, P/A, I/S) so a reader needs no legend."""
+    kw = dict(transform=ax.transAxes, fontsize=11, fontweight="bold", color="#444444", ha="center", va="center")
+    ax.text(0.02, 0.5, _ENDS[h][0], **kw)
+    ax.text(0.98, 0.5, _ENDS[h][1], **kw)
+    ax.text(0.5, 0.03, _ENDS[v][0], **kw)
+    ax.text(0.5, 0.97, _ENDS[v][1], **kw)
+
+
 def plot_plans(path: str | os.PathLike, results: list, titles: list[str] | None = None) -> None:
-    """One row of three projections per plan result (see the module docstring)."""
+    """One row of three projections per plan result (see the module docstring), with a colour bar
+    of the visiting order, a legend, and orientation letters on every panel."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    from matplotlib.collections import LineCollection
-    from matplotlib.colors import ListedColormap
+    from matplotlib.colors import ListedColormap, Normalize
+    from matplotlib.lines import Line2D
+    from matplotlib.patches import Patch
 
-    fig, axes = plt.subplots(len(results), 3, figsize=(14, 4.6 * len(results)), dpi=100, squeeze=False)
+    fig = plt.figure(figsize=(15, 5.2 * len(results) + 0.5), dpi=100, layout="constrained")
+    rows = fig.subfigures(len(results), 1, squeeze=False)[:, 0]
     for row, res in enumerate(results):
+        axes_row = rows[row].subplots(1, 3)
         ws = res.prepared.workspace
         p = res.plan
         via = np.array([k == "via" for k in p.kind]) if len(p) else np.zeros(0, bool)
+        norm = Normalize(0, max(len(p) - 1, 1))
         for col, (h, v, drop) in enumerate(_AXES):
-            ax = axes[row][col]
+            ax = axes_row[col]
             for grid, color in ((ws.hematoma, "#ecd2bd"), (ws.tips, "#d6a77f")):
                 if grid.voxels:
                     img, ext = _silhouette(grid, drop, grid.voxel_size)
@@ -59,21 +78,36 @@ def plot_plans(path: str | os.PathLike, results: list, titles: list[str] | None 
                               interpolation="nearest")
             if len(p) > 1:
                 xy = p.tip_ras[:, [_INDEX[h], _INDEX[v]]]
-                segs = np.stack([xy[:-1], xy[1:]], axis=1)
-                through_via = via[:-1] | via[1:]
-                t = np.linspace(0, 1, len(segs))
-                lc = LineCollection(segs[~through_via], array=t[~through_via], cmap="viridis", linewidths=0.6)
-                ax.add_collection(lc)
-                ax.add_collection(LineCollection(segs[through_via], colors="#888888", linewidths=0.4, alpha=0.5))
-                ax.plot(*xy[0], marker="*", color="red", markersize=12)
+                # the path as one thin line, the waypoints coloured by their order over it; the line
+                # segments into and out of sheathed vias in grey (a few thousand points draw in
+                # milliseconds this way, where one coloured segment each took seconds)
+                ax.plot(xy[:, 0], xy[:, 1], color="#555555", linewidth=0.25, alpha=0.5, rasterized=True)
+                keep = ~via
+                ax.scatter(xy[keep, 0], xy[keep, 1], c=np.nonzero(keep)[0], cmap="viridis", norm=norm, s=2,
+                           linewidths=0, rasterized=True)
+                if via.any():
+                    ax.scatter(xy[via, 0], xy[via, 1], color="#888888", s=4, marker="x", linewidths=0.5, rasterized=True)
+                ax.plot(*xy[0], marker="*", color="red", markersize=13, markeredgecolor="k", markeredgewidth=0.5)
             ax.set_xlabel(f"{h} (mm)")
             ax.set_ylabel(f"{v} (mm)")
+            ax.set_title(f"seen along {'RAS'[drop]}", fontsize=9, color="#555555")
             ax.set_aspect("equal")
             ax.autoscale_view()
+            orientation_letters(ax, h, v)
         m = res.metrics
         name = titles[row] if titles else res.plan.params.planner
-        axes[row][0].set_title(f"{name}: coverage {100 * m['coverage']:.1f} %, {m['visits']} visits, "
-                               f"distQ {m['dist_q']:.0f}, distR3 {m['dist_r3']:.0f} mm", loc="left", fontsize=10)
-    fig.tight_layout()
+        rows[row].suptitle(f"{name}: coverage {100 * m['coverage']:.1f} % of {m.get('hematoma_ml', float('nan')):.1f} ml, "
+                           f"{m['visits']} visits, {m['via_points']} vias, distQ {m['dist_q']:.0f}, "
+                           f"tip path {m['dist_r3']:.0f} mm, about {m['est_time_s'] / 60:.0f} min",
+                           fontsize=11, fontweight="bold")
+        if len(p) > 1:
+            sm = plt.cm.ScalarMappable(norm=norm, cmap="viridis")
+            cb = rows[row].colorbar(sm, ax=list(axes_row), fraction=0.02, pad=0.01)
+            cb.set_label("waypoint (visiting order)")
+    handles = [Patch(color="#ecd2bd", label="hematoma"), Patch(color="#d6a77f", label="safety-margin volume (tip targets)"),
+               Line2D([], [], color=plt.cm.viridis(0.6), marker="o", markersize=4, label="waypoints (colour: order)"),
+               Line2D([], [], color="#888888", marker="x", linestyle="", label="via (inner tube sheathed)"),
+               Line2D([], [], marker="*", color="red", markeredgecolor="k", linestyle="", markersize=11, label="start")]
+    fig.legend(handles=handles, loc="outside lower center", ncol=5, frameon=False, fontsize=9)
     write_with(path, lambda tmp: fig.savefig(tmp, format="png"), suffix=".png")
     plt.close(fig)

@@ -59,14 +59,6 @@ class EntryFrame:
             raise VCPPError(f"front-plate stand-off must be >= 0 mm, got {standoff}")
         return cls(e, d / n, float(standoff))
 
-    @classmethod
-    def from_line_points(cls, points_ras: np.ndarray, standoff: float = 0.0) -> "EntryFrame":
-        """From a Slicer markups line's two control points: first = entry, second = target."""
-        pts = np.asarray(points_ras, float)
-        if pts.shape != (2, 3):
-            raise VCPPError(f"a trajectory line needs two control points, got {len(pts)}")
-        return cls.from_points(pts[0], pts[1], standoff)
-
     def robot_to_ras(self) -> np.ndarray:
         """4x4 matrix taking robot-frame points (mm) to RAS mm."""
         z = self.direction
@@ -79,9 +71,6 @@ class EntryFrame:
         m[:3, 0], m[:3, 1], m[:3, 2] = x, y, z
         m[:3, 3] = self.entry_ras - self.standoff * z
         return m
-
-    def ras_to_robot(self) -> np.ndarray:
-        return np.linalg.inv(self.robot_to_ras())
 
     def to_dict(self) -> dict:
         return {"entry_ras": self.entry_ras.tolist(), "direction": self.direction.tolist(), "standoff": self.standoff}

@@ -217,24 +217,6 @@ def resample_isotropic(image: LabelImage, labels: np.ndarray | list[int] | int, 
     return VoxelGrid(mask, m)
 
 
-def resample_onto(grid: VoxelGrid, reference: VoxelGrid, transform_ras: np.ndarray | None = None) -> VoxelGrid:
-    """Nearest-voxel resampling of ``grid``'s mask onto ``reference``'s geometry through RAS.
-
-    ``transform_ras`` (4x4, optional) maps ``grid``'s RAS into ``reference``'s RAS.
-    """
-    t = np.eye(4) if transform_ras is None else _check_matrix(transform_ras, "transform")
-    # reference ijk -> reference ras -> grid ras -> grid ijk
-    m = grid.ras_to_ijk @ np.linalg.inv(t) @ reference.ijk_to_ras
-    ii, jj, kk = np.meshgrid(*(np.arange(s) for s in reference.shape), indexing="ij")
-    pts = np.stack([ii, jj, kk], axis=-1).reshape(-1, 3).astype(float)
-    src = np.rint(pts @ m[:3, :3].T + m[:3, 3]).astype(np.int64)
-    ok = np.all((src >= 0) & (src < np.array(grid.shape)), axis=1)
-    out = np.zeros(len(pts), dtype=bool)
-    s = src[ok]
-    out[ok] = grid.mask[s[:, 0], s[:, 1], s[:, 2]]
-    return reference.with_mask(out.reshape(reference.shape))
-
-
 def sample_onto(image: LabelImage, labels, ijk_to_ras: np.ndarray, shape: tuple[int, int, int],
                 target_to_source_ras: np.ndarray | None = None, subsamples: int = 3) -> np.ndarray:
     """Resample a labelmap's label(s) onto another grid of any orientation and spacing.
@@ -260,6 +242,56 @@ def sample_onto(image: LabelImage, labels, ijk_to_ras: np.ndarray, shape: tuple[
         hit[ok] = src[q[:, 0], q[:, 1], q[:, 2]]
         count += hit
     return (2 * count > len(sub)).reshape(shape)
+
+
+def sample_masks_onto(masks: list[np.ndarray], source_ijk_to_ras: np.ndarray, ijk_to_ras: np.ndarray,
+                      shape: tuple[int, int, int], subsamples: int = 3) -> list[np.ndarray]:
+    """Several boolean masks of one source grid resampled onto another grid, in one pass.
+
+    The same rule as :func:`sample_onto` (``subsamples``^3 points per target voxel, nearest source
+    voxel, inside when more than half are), with the same result voxel for voxel, but the sample
+    positions are computed once for all masks (packed as bits) and only for target voxels that
+    can touch a mask: those whose centre lies within the masks' union dilated by the reach of a
+    target voxel's samples (a conservative bound, so nothing outside it could count)."""
+    from scipy import ndimage
+
+    if not masks:
+        return []
+    if len(masks) > 8:
+        raise VCPPError("internal: at most 8 masks per pass")
+    src = np.zeros(masks[0].shape, np.uint8)
+    for b, m in enumerate(masks):
+        src |= (np.asarray(m, bool).astype(np.uint8) << b)
+    union = src > 0
+    out_flat = [np.zeros(int(np.prod(shape)), bool) for _ in masks]
+    if not union.any():
+        return [o.reshape(shape) for o in out_flat]
+    m = np.linalg.inv(source_ijk_to_ras) @ np.asarray(ijk_to_ras, float)
+    # how far (in source voxels, per axis) a sample can be from its target voxel's centre
+    half = 0.5 * (1 - 1 / subsamples) * np.abs(m[:3, :3]).sum(axis=1)
+    reach = int(np.ceil(half.max())) + 1
+    near = ndimage.binary_dilation(union, structure=np.ones((3, 3, 3), bool), iterations=reach)
+    # target voxels whose centre's nearest source voxel is near the masks
+    idx = np.stack(np.meshgrid(*(np.arange(n) for n in shape), indexing="ij"), axis=-1).reshape(-1, 3)
+    c = np.rint(idx @ m[:3, :3].T + m[:3, 3]).astype(np.int64)
+    lim = np.array(src.shape)
+    inside = np.all((c >= 0) & (c < lim), axis=1)
+    cand = np.nonzero(inside)[0]
+    cand = cand[near[tuple(c[cand].T)]]
+    pts = idx[cand].astype(float)
+    offsets = (np.arange(subsamples) + 0.5) / subsamples - 0.5
+    sub = np.stack(np.meshgrid(offsets, offsets, offsets, indexing="ij"), axis=-1).reshape(-1, 3)
+    counts = np.zeros((len(masks), len(cand)), np.int32)
+    for o in sub:
+        p = np.rint((pts + o) @ m[:3, :3].T + m[:3, 3]).astype(np.int64)
+        ok = np.all((p >= 0) & (p < lim), axis=1)
+        bits = np.zeros(len(cand), np.uint8)
+        bits[ok] = src[tuple(p[ok].T)]
+        for b in range(len(masks)):
+            counts[b] += (bits >> b) & 1
+    for b in range(len(masks)):
+        out_flat[b][cand] = 2 * counts[b] > len(sub)
+    return [o.reshape(shape) for o in out_flat]
 
 
 def covering_grid(reference: VoxelGrid, extra_ras: np.ndarray, pad: int = 1) -> VoxelGrid:

@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..atomic import write_json
+from ..atomic import write_json, write_text
 from ..errors import VCPPError
 
 SCHEMA = "https://raw.githubusercontent.com/slicer/slicer/master/Modules/Loadable/Markups/Resources/Schema/markups-schema-v1.0.3.json#"
@@ -62,7 +62,11 @@ def write_markups(path: str | os.PathLike, kind: str, points_ras: np.ndarray, la
     """Write control points (RAS mm) as a Slicer markups file, atomically."""
     pts = np.asarray(points_ras, float).reshape(-1, 3)
     labels = labels or [f"{name}-{i + 1}" for i in range(len(pts))]
-    write_json(path, markups_document(kind, pts, labels, name, color))
+    doc = markups_document(kind, pts, labels, name, color)
+    if len(pts) <= 100:
+        write_json(path, doc)
+    else:  # thousands of points: json's C encoder (no indent), a second instead of tens
+        write_text(path, json.dumps(doc, allow_nan=False) + "\n")
 
 
 def write_trajectory(path: str | os.PathLike, entry_ras: np.ndarray, target_ras: np.ndarray, name: str = "Trajectory") -> None:
