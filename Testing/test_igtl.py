@@ -1,4 +1,4 @@
-"""Issue 5, codec: CRC, the reference implementation's byte streams, pyigtl as a peer, fuzzing."""
+"""The OpenIGTLink codec: CRC, the reference implementation's byte streams, pyigtl as a peer, fuzzing."""
 
 from __future__ import annotations
 

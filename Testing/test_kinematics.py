@@ -1,4 +1,4 @@
-"""Issue 3: robot kinematics, entry frame, reachable space, motion check."""
+"""Robot kinematics, entry frame, reachable space, motion check."""
 
 from __future__ import annotations
 
@@ -207,9 +207,9 @@ def test_compiled_and_numpy_checks_agree():
     fast = ws.inside(q)
     slow = ws.inside_numpy(q)
     assert 0 < fast.sum() < len(q)
-    # the compiled check samples each curve only as densely as its length needs, so the two may
-    # differ where a curve grazes the wall between samples; they agree almost everywhere
-    assert np.mean(fast == slow) > 0.995
+    # the numpy check samples the same points (as many as each exposed length needs) by direct
+    # cos/sin where the compiled one rotates by a fixed step: the same answer for every configuration
+    assert np.array_equal(fast, slow)
 
 
 def test_reachability_on_a_phantom_and_obstacles(tmp_path):
@@ -293,4 +293,4 @@ def test_numpy_fallback_motion_check_agrees_with_the_compiled_one(monkeypatch):
     monkeypatch.setattr(reach_mod, "HAVE_NUMBA", False)
     slow = ws.motions_valid(a, b)
     assert 0 < fast.sum() < len(a)
-    assert np.mean(fast == slow) > 0.99
+    assert np.array_equal(fast, slow)

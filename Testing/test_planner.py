@@ -1,4 +1,4 @@
-"""Issue 4: VCPP, the layer-by-layer baseline, metrics and plan files."""
+"""VCPP, the layer-by-layer baseline, metrics and plan files."""
 
 from __future__ import annotations
 
@@ -177,6 +177,13 @@ def test_layered_goes_layer_by_layer_in_clockwise_spirals(case6):
     ring = np.floor(np.hypot(robot_tips[:, 0], robot_tips[:, 1]) + 0.5)
     same_layer = np.diff(layer) == 0
     assert np.all(np.diff(ring)[same_layer] >= 0)  # outward within a layer
+    # clockwise on the picture a viewer at the entry sees looking along +z: with the right-handed
+    # robot frame, screen right is +x and screen up is -y (right x up must point back at the viewer)
+    sx, sy = robot_tips[:, 0], -robot_tips[:, 1]
+    from_noon_clockwise = np.mod(np.pi / 2 - np.arctan2(sy, sx), 2 * np.pi)
+    same_ring = same_layer & (np.diff(ring) == 0) & (ring[1:] > 0)
+    assert same_ring.sum() > 100
+    assert np.all(np.diff(from_noon_clockwise)[same_ring] >= -1e-9)
 
 
 def test_vcpp_distq_is_below_the_baseline_on_every_shipped_case():

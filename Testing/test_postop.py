@@ -1,4 +1,4 @@
-"""Issue 6: pre/post comparison as segments, the aspiration model, and re-planning the residual."""
+"""Pre/post comparison as segments, the aspiration model, and re-planning the residual."""
 
 from __future__ import annotations
 

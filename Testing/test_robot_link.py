@@ -1,4 +1,4 @@
-"""Issue 5, link: a plan executed against the simulated controller process on real loopback sockets."""
+"""The robot link: a plan executed against the simulated controller process on real loopback sockets."""
 
 from __future__ import annotations
 

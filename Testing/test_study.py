@@ -1,4 +1,4 @@
-"""Issue 8: batch studies (resumable, local or Dask) and tube selection."""
+"""Batch studies (resumable, local or Dask) and tube selection."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Issue 2: hematoma input in image space, resampling, writing, margin, phantoms, bad input."""
+"""Hematoma input in image space, resampling, writing, margin, phantoms, bad input."""
 
 from __future__ import annotations
 

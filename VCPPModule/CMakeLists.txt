@@ -45,6 +45,7 @@ set(VCPP_LOGIC_SCRIPTS
   vcpp/plan/__init__.py
   vcpp/plan/document.py
   vcpp/plan/journal.py
+  vcpp/progress.py
   vcpp/planning/__init__.py
   vcpp/planning/layered.py
   vcpp/planning/metrics.py

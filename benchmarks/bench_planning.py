@@ -23,7 +23,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from transcription import transcription_plan  # noqa: E402
 
 from vcpp.volume.phantoms import make_phantom, write_phantom  # noqa: E402
-from vcpp.planning.pipeline import PlanRequest, plan_prepared, prepare  # noqa: E402
+from vcpp.plan.document import PlanRequest  # noqa: E402
+from vcpp.planning.pipeline import plan_prepared, prepare  # noqa: E402
 from vcpp.plan.document import PlannerParams  # noqa: E402
 from vcpp.robot.kinematics import robot_by_name  # noqa: E402
 

@@ -13,7 +13,7 @@ import time
 
 import numpy as np
 
-from vcpp.planning.pipeline import PlanRequest
+from vcpp.plan.document import PlanRequest
 from vcpp.planning.wavefront import shell_width_mm
 from vcpp.planning.workspace import build_workspace
 from vcpp.robot.entry import EntryFrame, transform_points

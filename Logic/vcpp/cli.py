@@ -193,6 +193,11 @@ METRIC_ROWS = [
     ("predicted_residual_ml", "predicted residual (ml)", lambda v: f"{v:.2f}"),
     ("planning_time_s", "planning time (s)", lambda v: f"{v:.3f}"),
 ]
+TIMING_ROWS = [
+    ("outputs_s", "writing the files (s)", lambda v: f"{v:.3f}"),
+    ("total_s", "planning + files (s)", lambda v: f"{v:.3f}"),
+    ("warm_up_s", "kernels loaded/compiled (s)", lambda v: f"{v:.3f}"),
+]
 
 
 def print_metrics(results: list, names: list[str]) -> None:
@@ -200,6 +205,9 @@ def print_metrics(results: list, names: list[str]) -> None:
     print(f"{'metric':<{width}}" + "".join(f"{n:>14}" for n in names))
     for key, label, fmt in METRIC_ROWS:
         print(f"{label:<{width}}" + "".join(f"{fmt(r.metrics[key]):>14}" for r in results))
+    for key, label, fmt in TIMING_ROWS:
+        if all(key in r.timing for r in results):
+            print(f"{label:<{width}}" + "".join(f"{fmt(r.timing[key]):>14}" for r in results))
     for r in results:
         if not r.metrics["residual_within_target"]:
             print(f"{r.plan.params.planner}: predicted residual {r.metrics['predicted_residual_ml']:.1f} ml is above the "
@@ -225,7 +233,9 @@ def cmd_plan(args) -> int:
 
     planners = _planners(args.planner)
     request = _request(args, planners[0])
-    made = plan_and_write(request, planners, args.out, tube_at=args.tube_at)
+    from .progress import ProgressReporter
+
+    made = plan_and_write(request, planners, args.out, tube_at=args.tube_at, progress=ProgressReporter())
     results = made.results
     for w in results[0].warnings:
         print(f"warning: {w}", file=sys.stderr)

@@ -8,16 +8,16 @@ tests run exactly what ``vcpp plan`` and ``vcpp demo`` run.
 from __future__ import annotations
 
 import os
+import time
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Callable, Optional
+from typing import Optional
 
 
 from . import defaults
 from .errors import VCPPError
 from .plan.document import PlanRequest
-
-Say = Callable[[str], None]
+from .progress import ProgressReporter
 
 
 @dataclass
@@ -30,26 +30,44 @@ class PlannedFiles:
 
 
 def plan_and_write(request: PlanRequest, planners: list[str], out_dir: str | os.PathLike,
-                   tube_at: Optional[list[int]] = None, say: Say = lambda s: None) -> PlannedFiles:
+                   tube_at: Optional[list[int]] = None, progress: Optional[ProgressReporter] = None) -> PlannedFiles:
     """Prepare once, plan with every named planner, write each plan's files into ``out_dir``
     (prefixed by the planner's name when there are several) and, for several, one picture
-    of all paths side by side."""
+    of all paths side by side. ``progress`` is told of every step (planning and each file)."""
     from .outputs.files import write_outputs
     from .outputs.render import plot_plans
     from .planning.pipeline import plan_prepared, prepare, warm_up
 
-    warm_up()  # compile or load the kernels before the clock starts
+    report = progress or ProgressReporter(enabled=False)
+    steps = 1 + len(planners) * 8 + (len(planners) > 1)
+    report.update(0, steps, "loading the compiled kernels", force=True)
+    t0 = time.perf_counter()
+    warm_up()  # compile (first run) or load the kernels before the planning clock starts
+    warm_s = time.perf_counter() - t0
+    report.update(0, steps, "reading, margin and reachability", force=True)
     prep = prepare(request)
-    results = [plan_prepared(request, prep, replace(request.params, planner=name)) for name in planners]
+    results = []
+    for n, name in enumerate(planners):
+        report.update(1 + n, steps, f"planning ({name})", force=True)
+        results.append(plan_prepared(request, prep, replace(request.params, planner=name)))
     out = Path(out_dir)
     written = []
-    for r in results:
+    for n, r in enumerate(results):
+        r.timing["warm_up_s"] = warm_s  # beside, never inside, planning_time_s
         prefix = f"{r.plan.params.planner}_" if len(results) > 1 else ""
-        written.append(write_outputs(r, out, tube_at=tube_at, picture=len(results) == 1, prefix=prefix))
+        base = 1 + len(planners) + 7 * n
+
+        def tell(done, total, what, base=base, name=r.plan.params.planner):
+            report.update(base + done, steps, f"writing {what} ({name})", force=True)
+
+        written.append(write_outputs(r, out, tube_at=tube_at, picture=len(results) == 1, prefix=prefix, progress=tell))
     overview = None
     if len(results) > 1:
+        report.update(steps - 1, steps, "picture of all planners", force=True)
         overview = out / "planners.png"
         plot_plans(overview, results, titles=planners)
+    report.update(steps, steps, "done", force=True)
+    report.close()
     return PlannedFiles(results, written, overview)
 
 

@@ -7,7 +7,9 @@ Every file is written atomically: a reader never sees half a plan.
 from __future__ import annotations
 
 import os
+import time
 from pathlib import Path
+from typing import Callable
 
 import numpy as np
 
@@ -142,6 +144,7 @@ def write_vtp(path: str | os.PathLike, lines: list[np.ndarray], names: list[str]
         w = vtkXMLPolyDataWriter()
         w.SetFileName(str(tmp))
         w.SetInputData(poly)
+        w.SetCompressionLevel(1)  # zlib 1: a fifth of the time of the default for 15 % more bytes
         if not w.Write():
             raise VCPPError(f"VTK could not write {path}")
 
@@ -149,8 +152,16 @@ def write_vtp(path: str | os.PathLike, lines: list[np.ndarray], names: list[str]
 
 
 def write_outputs(result: PlanResult, out_dir: str | os.PathLike, tube_at: list[int] | None = None,
-                  picture: bool = True, prefix: str = "") -> dict[str, Path]:
-    """Write every plan file into ``out_dir`` (created if needed); returns their paths by role."""
+                  picture: bool = True, prefix: str = "",
+                  progress: Callable[[int, int, str], None] | None = None) -> dict[str, Path]:
+    """Write every plan file into ``out_dir`` (created if needed); returns their paths by role.
+
+    ``progress(done, total, what)`` is told before each file; the seconds spent are added to
+    ``result.timing`` as ``outputs_s`` (and ``total_s`` = planning + outputs) before
+    ``plan.json`` is written last, so the file says how long the whole command took."""
+    t0 = time.perf_counter()
+    steps = 7 if picture else 6
+    tell = progress or (lambda done, total, what: None)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     ws = result.prepared.workspace
@@ -163,17 +174,22 @@ def write_outputs(result: PlanResult, out_dir: str | os.PathLike, tube_at: list[
         "csv": out / f"{prefix}waypoints.csv",
         "vtp": out / f"{prefix}path.vtp",
     }
-    plan_document(result).write(files["plan"])
+    tell(0, steps, "markups curve")
     labels = [f"{k}-{i}" for i, k in enumerate(p.kind)]
-    write_markups(files["curve"], "Curve", p.tip_ras if len(p) else np.zeros((0, 3)), labels, "VCPP path")
+    write_markups(files["curve"], "Curve", p.tip_ras if len(p) else np.zeros((0, 3)), labels,
+                  f"VCPP {result.plan.params.planner} path")
+    tell(1, steps, "coverage segments (planning grid)")
     segments = coverage_segments(result)
     write_segmentation(files["segments_planning_grid"], ws.hematoma.ijk_to_ras, segments)
+    tell(2, steps, "coverage segments (the input's own grid)")
     back = on_source_grid(result, segments)
     if back is None:  # a mesh input has no grid of its own
         write_segmentation(files["segments"], ws.hematoma.ijk_to_ras, segments)
     else:
         write_segmentation(files["segments"], back[0], back[1])
+    tell(3, steps, "waypoints CSV")
     write_text(files["csv"], waypoints_csv(result))
+    tell(4, steps, "VTK polydata")
     lines, names = [], []
     if len(p):
         lines.append(transform_points(ws.robot_to_ras, tip_path(ws, p.q, 0.5)))
@@ -187,6 +203,14 @@ def write_outputs(result: PlanResult, out_dir: str | os.PathLike, tube_at: list[
     if picture:
         from .render import plot_plans
 
+        tell(5, steps, "picture")
         files["picture"] = out / f"{prefix}path.png"
         plot_plans(files["picture"], [result])
+    tell(steps - 1, steps, "plan.json")
+    doc = plan_document(result)
+    doc.timing["outputs_s"] = time.perf_counter() - t0
+    doc.timing["total_s"] = result.metrics.get("planning_time_s", 0.0) + doc.timing["outputs_s"]
+    doc.write(files["plan"])
+    result.timing.update(outputs_s=doc.timing["outputs_s"], total_s=doc.timing["total_s"])
+    tell(steps, steps, "done")
     return files

@@ -175,8 +175,18 @@ class Workspace:
             return out
         m = self._robot_to_body_ijk
         shape = np.array(mask.shape)
+        r = self.robot
         for s in range(0, len(q), _CHUNK):
-            pts = self.robot.curve(q[s:s + _CHUNK], self.curve_samples)
+            qs = q[s:s + _CHUNK]
+            l1, l2 = r.lengths(qs)
+            # the compiled check's points: n = min(samples, ceil(l2 / step) + 1) (at least 2) evenly
+            # spaced over the exposed length; here padded to ``samples`` by repeating the last point
+            n = np.clip(np.ceil(l2 / self.step).astype(np.int64) + 1, 2, self.curve_samples)
+            j = np.minimum(np.arange(self.curve_samples)[None, :], (n - 1)[:, None])
+            arc = r.kappa * l2[:, None] * j / (n - 1)[:, None]
+            d = (1.0 - np.cos(arc)) / r.kappa
+            a = qs[:, 2:3]
+            pts = np.stack([np.sin(a) * d, -np.cos(a) * d, l1[:, None] + np.sin(arc) / r.kappa], axis=-1)
             ijk = np.rint(pts @ m[:3, :3].T + m[:3, 3]).astype(np.int64)
             ok = np.all((ijk >= 0) & (ijk < shape), axis=-1)
             ins = np.zeros(ok.shape, dtype=bool)

@@ -562,6 +562,7 @@ def write_segmentation(path: str | os.PathLike, ijk_to_ras: np.ndarray, segments
     header.update(custom)
     write_with(
         path,
-        lambda tmp: nrrd.write(str(tmp), out, header, index_order="F", custom_field_map={k: "string" for k in custom}),
+        lambda tmp: nrrd.write(str(tmp), out, header, index_order="F", custom_field_map={k: "string" for k in custom},
+                           compression_level=1),  # level 9 took 5x longer for 10 % smaller masks
         suffix=".nrrd",
     )
