@@ -361,12 +361,13 @@ def _figures(s: dict, out: Path) -> None:
     ax.bar(range(len(tubes)), [100 * s["per_tube"][t][0] for t in tubes],
            yerr=[100 * s["per_tube"][t][1] for t in tubes], capsize=5, color="#4472c4")
     ax.set_xticks(range(len(tubes)), tubes)
-    ax.set_ylabel("coverage (%)")
-    ax.set_xlabel("tube")
-    ax.set_title("Mean coverage and sd per tube")
+    ax.set_ylabel("coverage of the hematoma (%)")
+    ax.set_xlabel("tube (curvature radius)")
+    ax.set_title(f"Mean coverage +- sd per tube ({sum(n for *_, n in s['per_tube'].values())} plans)", fontsize=10)
     save(fig, "coverage_per_tube.png")
     colors = {"layered": "#9dc3e6", "vcpp": "#1f4e79"}
-    for key, label in (("dist_q", "distQ"), ("dist_r3", "distR3 (mm)")):
+    for key, label, what in (("dist_q", "distQ (mm of beta1, beta2 + rad of alpha, Eq. 11)", "Joint-space path distQ"),
+                             ("dist_r3", "distR3, tip path (mm)", "Tip path length distR3")):
         fig, ax = plt.subplots(figsize=(max(5, 1.4 * len(s["cases"])), 4), dpi=100)
         pos, data, cols = [], [], []
         for ci, c in enumerate(s["cases"]):
@@ -381,12 +382,18 @@ def _figures(s: dict, out: Path) -> None:
         step = len(s["planners"]) + 1
         ax.set_xticks([ci * step + (len(s["planners"]) - 1) / 2 for ci in range(len(s["cases"]))], s["cases"])
         ax.set_ylabel(label)
-        ax.set_title(f"{label} per case: " + ", ".join(f"{p} ({'light' if p == 'layered' else 'dark'})" for p in s["planners"]))
+        ax.set_yscale("log")  # small and large cases differ by orders of magnitude
+        ax.set_xlabel("case")
+        ax.set_title(f"{what} per case and planner (log scale)", fontsize=10)
+        from matplotlib.patches import Patch
+
+        ax.legend(handles=[Patch(color=colors.get(p, "grey"), label=p) for p in s["planners"]], fontsize=8)
         save(fig, f"{key}_per_case.png")
     fig, ax = plt.subplots(figsize=(5, 4), dpi=100)
     ax.hist(s["times"], bins=20, color="#4472c4")
-    ax.set_xlabel("planning time (s)")
-    ax.set_ylabel("runs")
+    ax.set_xlabel("planning time per plan (s)")
+    ax.set_ylabel("plans")
+    ax.set_title(f"Planning time of {len(s['times'])} plans", fontsize=10)
     save(fig, "planning_time.png")
 
 

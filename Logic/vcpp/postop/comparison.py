@@ -236,30 +236,46 @@ def report_csv(rep: dict) -> str:
 
 
 def plot_comparison(path: str | os.PathLike, cmp: Comparison) -> None:
-    """Three orthogonal slices through the pre-op centroid: removed, remaining, outside."""
+    """Three orthogonal slices through the pre-op centroid (removed, remaining, outside; the planned
+    coverage outlined), in mm along the grid's axes, each titled with where it cuts (RAS mm)."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-
-    c = np.rint(cmp.grid.ras_to_ijk_points(cmp.grid.centroid_ras())).astype(int) if cmp.pre.any() else \
-        np.array(cmp.grid.shape) // 2
-    rgb = np.ones(cmp.grid.shape + (3,))
-    for name, mask in (("Removed", cmp.removed), ("Remaining", cmp.remaining), ("Outside original", cmp.outside)):
-        rgb[mask] = COLORS[name]
-    fig, axes = plt.subplots(1, 3, figsize=(13, 4.6), dpi=100)
-    views = [(rgb[:, :, c[2]], "slice k (axial-like)"), (rgb[:, c[1], :], "slice j"), (rgb[c[0], :, :], "slice i")]
-    for ax, (img, title) in zip(axes, views):
-        ax.imshow(np.transpose(img, (1, 0, 2)), origin="lower", interpolation="nearest")
-        ax.set_title(title, fontsize=9)
-        ax.set_xticks([])
-        ax.set_yticks([])
+    from matplotlib.lines import Line2D
     from matplotlib.patches import Patch
 
+    g = cmp.grid
+    c = np.rint(g.ras_to_ijk_points(g.centroid_ras())).astype(int) if cmp.pre.any() else np.array(g.shape) // 2
+    c = np.clip(c, 0, np.array(g.shape) - 1)
+    rgb = np.ones(g.shape + (3,))
+    for name, mask in (("Removed", cmp.removed), ("Remaining", cmp.remaining), ("Outside original", cmp.outside)):
+        rgb[mask] = COLORS[name]
+    spacing = np.linalg.norm(g.ijk_to_ras[:3, :3], axis=0)
+    # each grid axis named by the RAS direction it is closest to (the grid keeps the CT's axes)
+    names = ["RAS"[int(np.argmax(np.abs(g.ijk_to_ras[:3, a])))] for a in range(3)]
+    centre_ras = g.ijk_to_ras_points(c[None])[0]
+    fig, axes = plt.subplots(1, 3, figsize=(15, 5.2), dpi=100, layout="constrained")
+    for ax, drop in zip(axes, (2, 1, 0)):
+        h, v = [a for a in range(3) if a != drop]
+        sl = [slice(None)] * 3
+        sl[drop] = c[drop]
+        img = rgb[tuple(sl)]
+        extent = (0, img.shape[0] * spacing[h], 0, img.shape[1] * spacing[v])
+        ax.imshow(np.transpose(img, (1, 0, 2)), origin="lower", interpolation="nearest", extent=extent)
+        if cmp.planned is not None and cmp.planned[tuple(sl)].any():
+            ax.contour(cmp.planned[tuple(sl)].T.astype(float), levels=[0.5], colors=[COLORS["Planned coverage"]],
+                       linewidths=1.2, extent=extent, origin="lower")
+        ax.set_xlabel(f"grid axis {'ijk'[h]} (~{names[h]}), mm")
+        ax.set_ylabel(f"grid axis {'ijk'[v]} (~{names[v]}), mm")
+        ax.set_title(f"slice {'ijk'[drop]} = {c[drop]} through R {centre_ras[0]:.1f}, A {centre_ras[1]:.1f}, "
+                     f"S {centre_ras[2]:.1f} mm", fontsize=9)
     rep = cmp.report()
-    fig.legend(handles=[Patch(color=COLORS[n], label=n) for n in ("Removed", "Remaining", "Outside original")],
-               loc="lower center", ncol=3)
-    fig.suptitle(f"removed {rep['removed_ml']:.1f} ml of {rep['pre_volume_ml']:.1f} ml "
+    handles = [Patch(color=COLORS[n], label=n) for n in ("Removed", "Remaining", "Outside original")]
+    if cmp.planned is not None:
+        handles.append(Line2D([], [], color=COLORS["Planned coverage"], label="Planned coverage (outline)"))
+    fig.legend(handles=handles, loc="outside lower center", ncol=len(handles), frameon=False)
+    fig.suptitle(f"Pre- vs post-operative: removed {rep['removed_ml']:.1f} ml of {rep['pre_volume_ml']:.1f} ml "
                  f"({100 * rep['achieved_coverage']:.0f} %), residual {rep['residual_ml']:.1f} ml", fontsize=11)
     write_with(path, lambda tmp: fig.savefig(tmp, format="png"), suffix=".png")
     plt.close(fig)
