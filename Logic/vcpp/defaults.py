@@ -22,6 +22,10 @@ JUMP_MM = 15.0
 SEED = 0
 #: Radius (mm) the suction clears around the tip path.
 ASPIRATION_RADIUS_MM = 2.0
+#: Time (s) the robot stays at each visited waypoint for suction, in every execution estimate.
+DWELL_S = 1.0
+#: MISTIE III's surgical-performance threshold: at least this share of the clot removed.
+REDUCTION_TARGET = 0.70
 #: Clearance (mm) every part of the robot keeps from structures to avoid.
 CLEARANCE_MM = 1.0
 #: The default tube of the simulation set.

@@ -121,6 +121,7 @@ class PlanRequest:
     avoid_files: list[str] = field(default_factory=list)
     clearance_mm: float = defaults.CLEARANCE_MM
     aspiration_radius_mm: float = defaults.ASPIRATION_RADIUS_MM
+    dwell_s: float = defaults.DWELL_S
     params: PlannerParams = field(default_factory=PlannerParams)
 
     def __post_init__(self) -> None:
@@ -128,14 +129,15 @@ class PlanRequest:
         self.target_ras = _vec3(self.target_ras, "the target point")  # type: ignore[assignment]
         checks = {"--voxel-size": (self.voxel_size, False), "--margin": (self.margin_mm, True),
                   "--aspiration-radius": (self.aspiration_radius_mm, True), "--clearance": (self.clearance_mm, True),
-                  "--standoff": (self.standoff, True)}
+                  "--standoff": (self.standoff, True), "--dwell": (self.dwell_s, True)}
         for option, (v, zero_ok) in checks.items():
             try:
                 v = float(v)
             except (TypeError, ValueError):
-                raise VCPPError(f"{option} must be a number of mm, got {v!r}") from None
+                raise VCPPError(f"{option} must be a number of {'s' if option == '--dwell' else 'mm'}, got {v!r}") from None
             if not np.isfinite(v) or v < 0 or (v == 0 and not zero_ok):
-                raise VCPPError(f"{option} must be a {'non-negative' if zero_ok else 'positive'} number of mm, got {v}")
+                unit = "s" if option == "--dwell" else "mm"
+                raise VCPPError(f"{option} must be a {'non-negative' if zero_ok else 'positive'} number of {unit}, got {v}")
         if self.margin_method not in ("distance", "centroid"):
             raise VCPPError(f"--margin-method must be 'distance' or 'centroid', got {self.margin_method!r}")
         if self.body not in ("hematoma", "shrunk"):
@@ -162,6 +164,7 @@ class PlanRequest:
             "avoid_files": list(self.avoid_files),
             "clearance_mm": self.clearance_mm,
             "aspiration_radius_mm": self.aspiration_radius_mm,
+            "dwell_s": self.dwell_s,
             "robot": self.robot.to_dict(),
             "planner": self.params.to_dict(),
         }
@@ -180,6 +183,7 @@ class PlanRequest:
                        avoid=list(d.get("avoid", [])), avoid_files=list(d.get("avoid_files", [])),
                        clearance_mm=float(d.get("clearance_mm", defaults.CLEARANCE_MM)),
                        aspiration_radius_mm=float(d.get("aspiration_radius_mm", defaults.ASPIRATION_RADIUS_MM)),
+                       dwell_s=float(d.get("dwell_s", defaults.DWELL_S)),
                        params=PlannerParams.from_dict(d.get("planner", {})))
         except (KeyError, TypeError) as exc:
             raise VCPPError(f"the plan's inputs are incomplete ({exc})") from None

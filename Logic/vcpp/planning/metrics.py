@@ -8,8 +8,13 @@
 * ``dist_r3``: the tip's path length (mm) under synchronous point-to-point
   motion, through forward kinematics, as a sum of chords no longer than
   ``TIP_STEP_MM`` (converged to well under 0.1 %; see the tests).
-* ``est_time_s``: each move at the actuator velocity limits, the slowest joint
-  setting the pace.
+* ``est_time_s`` (and ``est_time_min``): the execution model, the same for every planner:
+  each synchronous move at the actuator velocity limits (the slowest joint sets the pace)
+  plus a dwell of ``dwell_s`` (default 1 s) at every visited waypoint (vias: none).
+* Outcome measures: ``removed_ml`` / ``removed_fraction`` (the swept volume), ``residual_ml``,
+  ``margin_loss_ml`` (hematoma minus the margin-shrunk volume), ``meets_residual_15ml``
+  (MISTIE III's end-of-treatment target) and ``meets_reduction_70pct`` (its surgical-performance
+  analysis).
 * ``swept_coverage``: hematoma voxels within ``aspiration_radius`` mm of the
   sampled tip path; ``predicted_residual_ml``: what that leaves, flagged
   against the clinical target of at most 15 ml (MISTIE III, ENRICH).
@@ -20,6 +25,7 @@ from __future__ import annotations
 import numpy as np
 from scipy import ndimage
 
+from .. import defaults
 from ..robot.entry import transform_points
 from .planner import Plan
 from ..robot.checks import path_length
@@ -29,7 +35,7 @@ from .workspace import Reachability, Workspace, motion_instants
 #: underestimate arcs of the 17 mm tube by < 1e-5 (a test checks convergence).
 TIP_STEP_MM = 0.2
 #: Clinical residual target (ml): MISTIE III and ENRICH aimed at <= 15 ml left.
-RESIDUAL_TARGET_ML = 15.0
+RESIDUAL_TARGET_ML = defaults.RESIDUAL_TARGET_ML
 
 
 def tip_path(ws: Workspace, q: np.ndarray, step: float) -> np.ndarray:
@@ -88,7 +94,8 @@ def within_radius(grid, tip_ras: np.ndarray, radius_mm: float) -> np.ndarray:
     return (dist <= radius_mm) & grid.mask
 
 
-def compute_metrics(ws: Workspace, reach: Reachability, plan: Plan, aspiration_radius: float = 2.0) -> dict:
+def compute_metrics(ws: Workspace, reach: Reachability, plan: Plan, aspiration_radius: float = 2.0,
+                    dwell_s: float = defaults.DWELL_S) -> dict:
     """All metrics of a plan (see the module docstring). Pure function of its inputs."""
     q = plan.q
     robot = ws.robot
@@ -99,13 +106,14 @@ def compute_metrics(ws: Workspace, reach: Reachability, plan: Plan, aspiration_r
     if len(q) >= 2:
         dist_q = float(robot.joint_distance(q[:-1], q[1:]).sum())
         cost_sum = float(robot.cost(q[:-1], q[1:], plan.params.weights).sum())
-        est_time = float(robot.move_time(q[:-1], q[1:]).sum())
+        est_time = float(robot.move_time(q[:-1], q[1:]).sum()) + dwell_s * len(visits)
     else:
         dist_q = cost_sum = est_time = 0.0
     dist_r3 = tip_path_length(ws, q) if len(q) else 0.0
     swept = swept_by_plan(ws, q, aspiration_radius)
     swept_ml = float(swept.sum() * ws.hematoma.voxel_volume_mm3 / 1000)
     residual = ws.hematoma.volume_ml - swept_ml
+    removed_fraction = swept_ml / ws.hematoma.volume_ml if ws.hematoma.voxels else 0.0
     return {
         "coverage": len(visited_voxels) / n_h if n_h else 0.0,
         "coverage_shrunk": len(visited_voxels) / n_t if n_t else 0.0,
@@ -121,9 +129,17 @@ def compute_metrics(ws: Workspace, reach: Reachability, plan: Plan, aspiration_r
         "cost_sum": cost_sum,
         "dist_r3": dist_r3,
         "est_time_s": est_time,
+        "est_time_min": est_time / 60.0,
+        "dwell_s": float(dwell_s),
         "aspiration_radius_mm": float(aspiration_radius),
         "swept_coverage": float(swept.sum() / n_h) if n_h else 0.0,
         "predicted_residual_ml": float(residual),
+        "residual_ml": float(residual),
+        "removed_ml": swept_ml,
+        "removed_fraction": float(removed_fraction),
+        "margin_loss_ml": ws.hematoma.volume_ml - ws.tips.volume_ml,
+        "meets_residual_15ml": bool(residual <= RESIDUAL_TARGET_ML),
+        "meets_reduction_70pct": bool(removed_fraction >= defaults.REDUCTION_TARGET),
         "residual_target_ml": RESIDUAL_TARGET_ML,
         "residual_within_target": bool(residual <= RESIDUAL_TARGET_ML),
         "hematoma_ml": ws.hematoma.volume_ml,

@@ -82,9 +82,9 @@ def plan_prepared(request: PlanRequest, prep: Prepared, params: PlannerParams | 
     """Run one planner on prepared inputs and measure it."""
     params = params or request.params
     t0 = time.perf_counter()
-    p = plan(prep.workspace, prep.reach, params)
+    p = plan(prep.workspace, prep.reach, params, request.aspiration_radius_mm)
     t1 = time.perf_counter()
-    metrics = compute_metrics(prep.workspace, prep.reach, p, request.aspiration_radius_mm)
+    metrics = compute_metrics(prep.workspace, prep.reach, p, request.aspiration_radius_mm, request.dwell_s)
     t2 = time.perf_counter()
     timing = dict(prep.timing, tour_s=t1 - t0, metrics_s=t2 - t1)
     metrics["planning_time_s"] = sum(timing.values())

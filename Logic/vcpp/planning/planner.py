@@ -22,6 +22,7 @@ from typing import Optional, Protocol
 
 import numpy as np
 
+from .. import defaults
 from ..errors import VCPPError
 from ..plan.document import PlannerParams
 from ..robot.entry import transform_points
@@ -72,6 +73,7 @@ class Candidates:
     start: Optional[int]
     start_q: Optional[np.ndarray]
     final: Optional[int]
+    aspiration_radius_mm: float = defaults.ASPIRATION_RADIUS_MM
 
     def __len__(self) -> int:
         return len(self.q)
@@ -90,12 +92,21 @@ class Candidates:
 @dataclass
 class VisitOrder:
     """A planner's answer: ``order`` the candidate indices to visit (the final voxel excluded:
-    the assembly appends it), ``alpha`` (n,) the rotation to use at each candidate (rad)."""
+    the assembly appends it), ``alpha`` (n,) the rotation to use at each candidate (rad).
+
+    A planner whose stops are not candidate voxels gives them instead as ``q`` (m, 3),
+    ``tips_ras`` (m, 3) and ``voxel`` (m, 3, the planning-grid voxel nearest each tip), with
+    ``direct`` (m - 1,) marking moves that need no vias whatever their length (they are still
+    motion-checked); ``order`` is then empty."""
 
     order: np.ndarray
     alpha: np.ndarray
     shell_width_mm: float = 0.0
     notes: list[str] = field(default_factory=list)
+    q: Optional[np.ndarray] = None
+    tips_ras: Optional[np.ndarray] = None
+    voxel: Optional[np.ndarray] = None
+    direct: Optional[np.ndarray] = None
 
 
 class Planner(Protocol):
@@ -124,7 +135,8 @@ def keep_alpha_on_axis(order: np.ndarray, alpha: np.ndarray, on_axis: np.ndarray
     return alpha
 
 
-def candidates(ws: Workspace, reach: Reachability, params: PlannerParams) -> Candidates:
+def candidates(ws: Workspace, reach: Reachability, params: PlannerParams,
+               aspiration_radius_mm: float = defaults.ASPIRATION_RADIUS_MM) -> Candidates:
     """The reachable voxels with the start and final choices of ``params`` resolved."""
     cand = np.nonzero(reach.reachable)[0]
     q, tips = reach.q[cand], reach.tips_ras[cand]
@@ -138,34 +150,45 @@ def candidates(ws: Workspace, reach: Reachability, params: PlannerParams) -> Can
         start = nearest(tips, point)
         if final is not None and final == start and len(cand) > 1:
             raise VCPPError("the final point is the start point: give a final point elsewhere in the hematoma")
-    return Candidates(q, tips, ws.robot.tip_offset(q), start, start_q, final)
+    return Candidates(q, tips, ws.robot.tip_offset(q), start, start_q, final, float(aspiration_radius_mm))
 
 
-def plan(ws: Workspace, reach: Reachability, params: PlannerParams = PlannerParams()) -> Plan:
+def plan(ws: Workspace, reach: Reachability, params: PlannerParams = PlannerParams(),
+         aspiration_radius_mm: float = defaults.ASPIRATION_RADIUS_MM) -> Plan:
     """Plan coverage of the reachable voxels with the planner ``params.planner``; a case with
-    nothing reachable gives an empty plan with the reasons in ``notes``."""
+    nothing reachable gives an empty plan with the reasons in ``notes``. ``aspiration_radius_mm``
+    is the suction radius a planner may plan for (the request's)."""
     t0 = time.perf_counter()
     cand_idx = np.nonzero(reach.reachable)[0]
     if len(cand_idx) == 0:
         counts = ", ".join(f"{k}: {v}" for k, v in reach.counts().items()) or "no voxels in the shrunk volume"
         return Plan([], np.zeros((0, 3)), np.zeros((0, 3)), np.zeros((0, 3), np.int64), params,
                     notes=[f"no voxel is reachable ({counts})"])
-    cand = candidates(ws, reach, params)
+    cand = candidates(ws, reach, params, aspiration_radius_mm)
     vo = get_planner(params.planner).order(ws, cand, params)
-    order, alpha = np.asarray(vo.order, np.int64), vo.alpha
-    final = cand.final
-    if final is not None:
-        order = np.append(order[order != final], final)
-        if cand.on_axis[final]:
-            alpha = alpha.copy()
-            alpha[final] = alpha[order[-2]] if len(order) > 1 else alpha[final]
-    q = cand.q.copy()
-    q[:, 2] = alpha
-    visits_q = q[order]
-    tips = cand.tips_ras[order]
-    voxels = reach.indices[cand_idx[order]]
-    kinds = ["visit"] * len(order)
     start_q = cand.start_q
+    direct = None
+    if vo.q is not None:  # the planner's own stops
+        visits_q, tips, voxels = np.asarray(vo.q, float), np.asarray(vo.tips_ras, float), np.asarray(vo.voxel, np.int64)
+        direct = None if vo.direct is None else np.asarray(vo.direct, bool)
+        kinds = ["visit"] * len(visits_q)
+        final = None
+        if cand.final is not None:
+            vo.notes.append("this planner ends where its order ends: the final point was not used")
+    else:
+        order, alpha = np.asarray(vo.order, np.int64), vo.alpha
+        final = cand.final
+        if final is not None:
+            order = np.append(order[order != final], final)
+            if cand.on_axis[final]:
+                alpha = alpha.copy()
+                alpha[final] = alpha[order[-2]] if len(order) > 1 else alpha[final]
+        q = cand.q.copy()
+        q[:, 2] = alpha
+        visits_q = q[order]
+        tips = cand.tips_ras[order]
+        voxels = reach.indices[cand_idx[order]]
+        kinds = ["visit"] * len(order)
     if start_q is None:
         kinds[0] = "start"
     else:
@@ -173,9 +196,11 @@ def plan(ws: Workspace, reach: Reachability, params: PlannerParams = PlannerPara
         tips = np.vstack([transform_points(ws.robot_to_ras, ws.robot.fk(start_q)), tips])
         voxels = np.vstack([[-1, -1, -1], voxels])
         kinds = ["start"] + kinds
+        if direct is not None:
+            direct = np.concatenate([[False], direct])
     if final is not None and len(order) > 1:
         kinds[-1] = "final"
-    out = _assemble(ws, params, visits_q, tips, voxels, kinds)
+    out = _assemble(ws, params, visits_q, tips, voxels, kinds, direct)
     out.notes[:0] = list(vo.notes)
     if start_q is not None and not ws.valid(start_q[None])[0]:
         out.notes.append("the start configuration is not inside the allowed volume: the plan begins by "
@@ -198,13 +223,15 @@ def via_configurations(ws: Workspace, qa: np.ndarray, qb: np.ndarray) -> tuple[n
 
 
 def _assemble(ws: Workspace, params: PlannerParams, qv: np.ndarray, tips: np.ndarray, voxels: np.ndarray,
-              kinds: list[str]) -> Plan:
-    """Insert vias where a move jumps too far or fails the motion check."""
+              kinds: list[str], direct: Optional[np.ndarray] = None) -> Plan:
+    """Insert vias where a move jumps too far (unless ``direct``) or fails the motion check."""
     n = len(qv)
     ok = np.ones(max(n - 1, 0), dtype=bool)
     jump = np.zeros(max(n - 1, 0), dtype=bool)
     if n > 1:
         jump = np.linalg.norm(np.diff(tips, axis=0), axis=1) > params.jump_mm
+        if direct is not None:
+            jump &= ~direct
         direct = np.nonzero(~jump)[0]
         ok[jump] = False
         valid = ws.valid(qv)  # each waypoint once, not once per move end

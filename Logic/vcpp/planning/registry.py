@@ -25,6 +25,8 @@ _REGISTRY: dict[str, tuple[str, str, str]] = {
              "VCPP: spherical shells around the start, least-cost greedy order in each (the paper)"),
     "layered": ("vcpp.planning.layered", "LayeredPlanner",
                 "layer-by-layer baseline: layers across the axis, a clockwise spiral in each"),
+    "aspiration": ("vcpp.planning.aspiration", "AspirationPlanner",
+                   "stops and sweeps chosen for the suction radius (greedy set cover), in VCPP order"),
 }
 
 

@@ -1,0 +1,297 @@
+"""Aspiration-aware planning: stops chosen for the suction radius, not one per voxel.
+
+The suction clears a ball of radius ``r`` (the request's aspiration radius) around the tip
+along its whole path, so the tip need not stop at every voxel centre. This planner covers
+the same region the voxel-by-voxel plan sweeps (every hematoma voxel within ``r`` of a
+reachable tip) with few waypoints:
+
+* **Sweeps along the tube's own curve.** For a fixed outer-tube position and rotation
+  ``(beta2, alpha)``, moving only ``beta1`` slides the inner tube along its own curve: the
+  tip traces the curve's arc, and the tube body at every instant is a prefix of the body at
+  the longer end, so the whole sweep stays inside whenever its longer end does. Candidate
+  sweeps are taken on a lattice of ``(beta2, alpha)``: 1 voxel of ``beta2`` and an angle step
+  that moves the farthest tip by at most 1 voxel, one per run of ``beta1`` whose tip stays in
+  the margin-shrunk volume (the suction tip keeps the margin) and whose configuration is valid. Every reachable voxel is also a candidate stop of its own
+  (a ball), so everything the voxel-by-voxel plan sweeps can be covered.
+* **A greedy set cover** picks the candidate that covers the most still-uncovered target
+  voxels (ties: the shorter sweep), until at most ``LEAVE_FRACTION`` (0.5 %) of the
+  hematoma's voxels are left, to the sweeps of the moves in between. Greedy set cover
+  is within a factor ``ln n`` of the fewest sets, needs no solver, and runs in well under a
+  second here (lazy evaluation: a candidate's gain only shrinks, so it is re-evaluated only
+  when it reaches the top of the queue).
+* **The VCPP order.** The chosen sweeps and stops are ordered as VCPP orders voxels: shells
+  around the start (the chosen element nearest the start point), inner first, and in each the
+  element of least cost (Eq. 10) from the current configuration, a sweep entered at its
+  cheaper end. The motion assembly is the shared one (:mod:`.planner`): the move along a sweep
+  is direct (it is the inner tube sliding along its own curve, checked like every move), a
+  move between elements that jumps or fails the motion check goes through sheathed vias.
+
+Coverage here means the swept coverage (``swept_coverage`` in the metrics), computed from the
+executed tip path by the same code for every planner; ``coverage`` (voxels stopped at) is
+small by design.
+"""
+
+from __future__ import annotations
+
+import heapq
+
+import numpy as np
+
+from ..plan.document import PlannerParams
+from ..robot.entry import transform_points
+from .planner import Candidates, VisitOrder
+from .wavefront import shell_width_mm
+from .workspace import Workspace
+
+#: Sample spacing along a sweep (mm): half a voxel, as the tip path's swept-coverage metric uses.
+SAMPLE_MM = 0.5
+#: Share of the hematoma's voxels the cover may leave to the moves between its elements: the
+#: tail of a greedy cover is one stop per one or two voxels; the moves' own sweeps (measured in
+#: the swept coverage) more than make up for it on every shipped case (see the benchmark).
+LEAVE_FRACTION = 0.005
+
+
+def ball_offsets(spacing: np.ndarray, radius_mm: float) -> np.ndarray:
+    """Integer voxel offsets whose centre lies within ``radius_mm`` of the origin voxel's centre."""
+    n = np.floor(radius_mm / np.asarray(spacing, float)).astype(int)
+    g = np.stack(np.meshgrid(*(np.arange(-k, k + 1) for k in n), indexing="ij"), axis=-1).reshape(-1, 3)
+    return g[np.linalg.norm(g * spacing, axis=1) <= radius_mm + 1e-9]
+
+
+class _Cover:
+    """Target voxels and what each candidate covers of them (flat indices into the hematoma grid)."""
+
+    def __init__(self, ws: Workspace, radius_mm: float):
+        self.shape = np.array(ws.hematoma.shape)
+        self.mask = ws.hematoma.mask
+        self.offsets = ball_offsets(ws.hematoma.spacing, radius_mm)
+        self.ras_to_ijk = ws.hematoma.ras_to_ijk
+        self.spacing = np.asarray(ws.hematoma.spacing, float)
+        self.radius = float(radius_mm)
+
+    def voxels_of(self, ras: np.ndarray) -> np.ndarray:
+        """Nearest-voxel indices (n, 3) of RAS points, those inside the grid."""
+        ijk = np.rint(ras @ self.ras_to_ijk[:3, :3].T + self.ras_to_ijk[:3, 3]).astype(np.int64)
+        return ijk[np.all((ijk >= 0) & (ijk < self.shape), axis=1)]
+
+    def covered(self, ijk: np.ndarray) -> np.ndarray:
+        """Flat indices of hematoma voxels within the radius of the voxels ``ijk`` (the metric's rule)."""
+        if not len(ijk):
+            return np.zeros(0, np.int64)
+        pts = (np.unique(ijk, axis=0)[:, None, :] + self.offsets[None]).reshape(-1, 3)
+        pts = pts[np.all((pts >= 0) & (pts < self.shape), axis=1)]
+        flat = np.unique(np.ravel_multi_index(pts.T, self.shape))
+        return flat[self.mask.ravel()[flat]]
+
+
+def sweep_candidates(ws: Workspace, cand: Candidates) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Candidate sweeps ``(q_samples (m, 3), tips_ras (m, 3))``, from the shorter to the longer end."""
+    robot = ws.robot
+    if not len(cand):
+        return []
+    vs = ws.hematoma.voxel_size
+    d_max = max(float(cand.radial.max()), vs)
+    d_alpha = vs / d_max
+    b2 = np.round(cand.q[:, 1] / vs) * vs
+    a = np.round(cand.q[:, 2] / d_alpha) * d_alpha
+    pairs = np.unique(np.stack([b2, a], axis=1), axis=0)
+    n_s = int(np.ceil(robot.Lc / SAMPLE_MM)) + 1
+    l2 = np.linspace(0.0, robot.Lc, n_s)
+    l1 = pairs[:, 0] + robot.Ls2
+    q = robot.config(l1[:, None], l2[None, :], pairs[:, 1][:, None])  # (pairs, samples, 3)
+    flat = q.reshape(-1, 3)
+    tips = transform_points(ws.robot_to_ras, robot.fk(flat))
+    ijk = np.rint(tips @ ws.tips.ras_to_ijk[:3, :3].T + ws.tips.ras_to_ijk[:3, 3]).astype(np.int64)
+    in_grid = np.all((ijk >= 0) & (ijk < np.array(ws.tips.shape)), axis=1)
+    in_tips = np.zeros(len(flat), bool)
+    in_tips[in_grid] = ws.tips.mask[tuple(ijk[in_grid].T)]
+    ok = in_tips.copy()
+    ok[ok] = ws.valid(flat[ok])
+    ok = ok.reshape(len(pairs), n_s)
+    tips = tips.reshape(len(pairs), n_s, 3)
+    out = []
+    for p in range(len(pairs)):
+        row = ok[p]
+        if not row.any():
+            continue
+        # every run of samples whose tip is in the shrunk volume and whose configuration is valid
+        edges = np.diff(np.concatenate([[0], row.astype(np.int8), [0]]))
+        for s, e in zip(np.nonzero(edges == 1)[0], np.nonzero(edges == -1)[0]):
+            if e - s >= 2:
+                out.append((q[p, s:e], tips[p, s:e]))
+    return out
+
+
+def greedy_cover(sets: list[np.ndarray], costs: np.ndarray, universe: np.ndarray, leave: int = 0) -> list[int]:
+    """Greedy set cover of ``universe`` (flat indices): the set with the most uncovered elements
+    first (ties: the smaller cost), lazily re-evaluated; stops when at most ``leave`` elements
+    are uncovered or nothing more can be covered."""
+    need = np.zeros(int(universe.max()) + 1 if len(universe) else 1, bool)
+    need[universe] = True
+    members = [s[s < len(need)] for s in sets]
+    heap = [(-int(need[m].sum()), float(c), i) for i, (m, c) in enumerate(zip(members, costs))]
+    heapq.heapify(heap)
+    chosen = []
+    left = int(need.sum())
+    while heap and left > leave:
+        neg, c, i = heapq.heappop(heap)
+        gain = int(need[members[i]].sum())
+        if gain == 0:
+            continue
+        if gain < -neg:  # stale: its gain shrank since it was queued
+            heapq.heappush(heap, (-gain, c, i))
+            continue
+        chosen.append(i)
+        need[members[i]] = False
+        left -= gain
+    return chosen
+
+
+def move_tips(ws: Workspace, qa: np.ndarray, qb: np.ndarray) -> np.ndarray:
+    """RAS tip samples of the synchronous move ``qa -> qb``, at most ``SAMPLE_MM`` apart."""
+    from .workspace import motion_instants
+
+    n = np.maximum(motion_instants(ws.robot, qa[None], qb[None], SAMPLE_MM), 2)
+    qs, _ = ws.robot.sample_moves(qa[None], qb[None], n)
+    return transform_points(ws.robot_to_ras, ws.robot.fk(qs))
+
+
+def prune_waypoints(ws: Workspace, cover: "_Cover", q: np.ndarray, tips: np.ndarray, direct: np.ndarray,
+                    target: np.ndarray, jump_mm: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Drop every waypoint whose neighbours can be joined directly without losing a target voxel.
+
+    A waypoint ``k`` goes when the move ``k-1 -> k+1`` passes the motion check, keeps the tip in
+    the margin-shrunk volume, does not jump more than ``jump_mm`` (unless both moves it replaces
+    slide along the same sweep), and sweeps every target voxel that only the two moves through
+    ``k`` swept. Counts of how many moves sweep each voxel make each test local."""
+    n = len(q)
+    if n < 3:
+        return q, tips, direct
+    flat_target = np.zeros(int(np.prod(cover.shape)), bool)
+    flat_target[target] = True
+    seg = [cover.covered(cover.voxels_of(move_tips(ws, q[i], q[i + 1]))) for i in range(n - 1)]
+    counts = np.zeros(len(flat_target), np.int32)
+    for sset in seg:
+        counts[sset] += 1
+    nxt, prv = list(range(1, n + 1)), list(range(-1, n - 1))
+    cover_of = {(i, i + 1): seg[i] for i in range(n - 1)}
+    slide = {(i, i + 1): bool(direct[i]) for i in range(n - 1)}
+    alive = np.ones(n, bool)
+    ijk_centres = None
+    for _ in range(3):
+        changed = False
+        k = nxt[0]
+        while k < n - 1:
+            a, b = prv[k], nxt[k]
+            old1, old2 = cover_of[(a, k)], cover_of[(k, b)]
+            both = np.union1d(old1, old2)
+            after = counts[both] - np.isin(both, old1) - np.isin(both, old2)
+            lost = both[(after <= 0) & flat_target[both]]
+            same_sweep = slide[(a, k)] and slide[(k, b)] and np.allclose(q[a, 1:], q[b, 1:], atol=1e-9)
+            ok = same_sweep or np.linalg.norm(tips[b] - tips[a]) <= jump_mm
+            if ok:
+                path = move_tips(ws, q[a], q[b])
+                vox = cover.voxels_of(path)
+                ok = len(vox) == len(path) and bool(ws.tips.mask[tuple(vox.T)].all())
+            if ok and len(lost):
+                if ijk_centres is None:
+                    ijk_centres = np.array(np.unravel_index(np.arange(len(flat_target)), tuple(cover.shape))).T
+                new_vox = np.unique(vox, axis=0)
+                d = ((ijk_centres[lost][:, None, :] - new_vox[None]) * cover.spacing).reshape(len(lost), -1, 3)
+                ok = bool((np.linalg.norm(d, axis=2).min(axis=1) <= cover.radius + 1e-9).all())
+            if ok:
+                ok = bool(ws.motions_valid(q[a][None], q[b][None])[0])
+            if ok:
+                new = cover.covered(vox)
+                counts[old1] -= 1
+                counts[old2] -= 1
+                counts[new] += 1
+                cover_of[(a, b)] = new
+                slide[(a, b)] = same_sweep
+                nxt[a], prv[b] = b, a
+                alive[k] = False
+                changed = True
+            k = b
+        if not changed:
+            break
+    idx = np.nonzero(alive)[0]
+    new_direct = np.array([slide[(idx[i], idx[i + 1])] for i in range(len(idx) - 1)], bool)
+    return q[idx], tips[idx], new_direct
+
+
+class AspirationPlanner:
+    """Sweeps and stops chosen for the suction radius by greedy set cover, in VCPP order."""
+
+    name = "aspiration"
+
+    def order(self, ws: Workspace, cand: Candidates, params: PlannerParams) -> VisitOrder:
+        robot = ws.robot
+        cover = _Cover(ws, cand.aspiration_radius_mm)
+        cand_vox = cover.voxels_of(cand.tips_ras)
+        universe = cover.covered(cand_vox)
+        sweeps = sweep_candidates(ws, cand)
+        sets = [cover.covered(cover.voxels_of(t)) for _, t in sweeps]
+        sets += [cover.covered(cover.voxels_of(t[None])) for t in cand.tips_ras]
+        costs = np.array([len(t) for _, t in sweeps] + [0] * len(cand), float)
+        # the last few target voxels would each need a stop of their own: leave up to
+        # LEAVE_FRACTION of the hematoma's voxels to the sweeps of the moves in between
+        chosen = greedy_cover(sets, costs, universe, leave=int(LEAVE_FRACTION * ws.hematoma.voxels))
+        # elements: a sweep (its two ends) or a stop at a reachable voxel (one configuration)
+        elems = []
+        for i in chosen:
+            if i < len(sweeps):
+                qs, ts = sweeps[i]
+                elems.append((qs[[0, -1]], ts[[0, -1]]))
+            else:
+                j = i - len(sweeps)
+                elems.append((cand.q[j][None], cand.tips_ras[j][None]))
+        mid = np.array([e[1].mean(axis=0) for e in elems])
+        if cand.start_q is not None:
+            q_cur = np.asarray(cand.start_q, float)
+            start_tip = transform_points(ws.robot_to_ras, robot.fk(q_cur))
+        else:
+            start_tip = cand.tips_ras[cand.start]
+            q_cur = None
+        width = shell_width_mm(ws, params.shells)
+        shell = np.minimum((np.linalg.norm(mid - start_tip, axis=1) / width).astype(int), params.shells - 1)
+        if q_cur is None:  # the element nearest the start point comes first
+            first = int(np.argmin(np.linalg.norm(mid - start_tip, axis=1)))
+            shell[first] = -1
+        priority = np.random.default_rng(params.seed).permutation(len(elems))
+        left = np.ones(len(elems), bool)
+        q_out, tip_out, direct = [], [], []
+        while left.any():
+            sh = shell[left].min()
+            pool = np.nonzero(left & (shell == sh))[0]
+            if q_cur is None:
+                best, flip = int(pool[0]), False
+            else:
+                heads = np.array([elems[e][0][0] for e in pool])
+                tails = np.array([elems[e][0][-1] for e in pool])
+                c_head = robot.cost(np.broadcast_to(q_cur, heads.shape), heads, params.weights)
+                c_tail = robot.cost(np.broadcast_to(q_cur, tails.shape), tails, params.weights)
+                c = np.minimum(c_head, c_tail)
+                ties = np.nonzero(c <= c.min() + 1e-9)[0]
+                k = ties[np.argmin(priority[pool[ties]])]
+                best, flip = int(pool[k]), bool(c_tail[k] < c_head[k] - 1e-9)
+            qs, ts = elems[best]
+            if flip:
+                qs, ts = qs[::-1], ts[::-1]
+            for n in range(len(qs)):
+                q_out.append(qs[n])
+                tip_out.append(ts[n])
+                direct.append(n > 0)  # the slide along the sweep needs no vias
+            q_cur = qs[-1]
+            left[best] = False
+        q_arr, tip_arr = np.array(q_out), np.array(tip_out)
+        n_before = len(q_arr)
+        q_arr, tip_arr, direct_arr = prune_waypoints(ws, cover, q_arr, tip_arr, np.array(direct, bool)[1:],
+                                                     universe, params.jump_mm)
+        ijk = np.rint(tip_arr @ ws.hematoma.ras_to_ijk[:3, :3].T + ws.hematoma.ras_to_ijk[:3, 3]).astype(np.int64)
+        ijk = np.clip(ijk, 0, np.array(ws.hematoma.shape) - 1)
+        n_sweeps = sum(1 for i in chosen if i < len(sweeps))
+        notes = [f"aspiration planner: {n_sweeps} sweeps along the tube's curve and {len(chosen) - n_sweeps} stops "
+                 f"cover the {len(universe)} voxels within {cand.aspiration_radius_mm:g} mm of a reachable tip; "
+                 f"{n_before - len(q_arr)} of their {n_before} waypoints were joined by direct moves"]
+        return VisitOrder(np.zeros(0, np.int64), cand.q[:, 2].copy(), width, notes,
+                          q=q_arr, tips_ras=tip_arr, voxel=ijk, direct=direct_arr)
