@@ -14,15 +14,16 @@ reachable tip) with few waypoints:
   the margin-shrunk volume (the suction tip keeps the margin) and whose configuration is valid. Every reachable voxel is also a candidate stop of its own
   (a ball), so everything the voxel-by-voxel plan sweeps can be covered.
 * **A greedy set cover** picks the candidate that covers the most still-uncovered target
-  voxels (ties: the shorter sweep), until at most ``LEAVE_FRACTION`` (0.5 %) of the
+  voxels (ties: the shorter sweep), until at most ``LEAVE_FRACTION`` (0.3 %) of the
   hematoma's voxels are left, to the sweeps of the moves in between. Greedy set cover
   is within a factor ``ln n`` of the fewest sets, needs no solver, and runs in well under a
   second here (lazy evaluation: a candidate's gain only shrinks, so it is re-evaluated only
   when it reaches the top of the queue).
 * **The VCPP order.** The chosen sweeps and stops are ordered as VCPP orders voxels: shells
   around the start (the chosen element nearest the start point), inner first, and in each the
-  element of least cost (Eq. 10) from the current configuration, a sweep entered at its
-  cheaper end. The motion assembly is the shared one (:mod:`.planner`): the move along a sweep
+  element reached soonest from the current configuration (the move's time at the velocity
+  limits: Eq. 10 weighs rotation lightly, yet rotating is what takes the time between sweeps),
+  a sweep entered at its nearer end. The motion assembly is the shared one (:mod:`.planner`): the move along a sweep
   is direct (it is the inner tube sliding along its own curve, checked like every move), a
   move between elements that jumps or fails the motion check goes through sheathed vias.
 
@@ -48,7 +49,11 @@ SAMPLE_MM = 0.5
 #: Share of the hematoma's voxels the cover may leave to the moves between its elements: the
 #: tail of a greedy cover is one stop per one or two voxels; the moves' own sweeps (measured in
 #: the swept coverage) more than make up for it on every shipped case (see the benchmark).
-LEAVE_FRACTION = 0.005
+LEAVE_FRACTION = 0.003
+#: Longest rotation sweep (rad): a move turns the short way round, so a sweep stays under half a turn.
+MAX_TURN = np.deg2rad(150.0)
+#: Lattice step of the candidate sweeps, in voxels (of beta2, and of the farthest tip's arc for alpha).
+LATTICE = 0.5
 
 
 def ball_offsets(spacing: np.ndarray, radius_mm: float) -> np.ndarray:
@@ -92,12 +97,15 @@ def sweep_candidates(ws: Workspace, cand: Candidates) -> list[tuple[np.ndarray, 
     vs = ws.hematoma.voxel_size
     d_max = max(float(cand.radial.max()), vs)
     d_alpha = vs / d_max
-    b2 = np.round(cand.q[:, 1] / vs) * vs
-    a = np.round(cand.q[:, 2] / d_alpha) * d_alpha
-    pairs = np.unique(np.stack([b2, a], axis=1), axis=0)
+    # one sweep per lattice cell of (beta2, alpha), through the cell's first reachable voxel itself
+    # (its own beta2 and alpha: the sweep passes exactly through that voxel centre)
+    cell = np.stack([np.round(cand.q[:, 1] / (LATTICE * vs)), np.round(cand.q[:, 2] / (LATTICE * d_alpha))], axis=1)
+    _, first = np.unique(cell, axis=0, return_index=True)
+    pairs = cand.q[np.sort(first)][:, 1:3]
     n_s = int(np.ceil(robot.Lc / SAMPLE_MM)) + 1
     l2 = np.linspace(0.0, robot.Lc, n_s)
     l1 = pairs[:, 0] + robot.Ls2
+    # sample the exposed length at SAMPLE_MM, plus each representative voxel's own length exactly
     q = robot.config(l1[:, None], l2[None, :], pairs[:, 1][:, None])  # (pairs, samples, 3)
     flat = q.reshape(-1, 3)
     tips = transform_points(ws.robot_to_ras, robot.fk(flat))
@@ -119,6 +127,50 @@ def sweep_candidates(ws: Workspace, cand: Candidates) -> list[tuple[np.ndarray, 
         for s, e in zip(np.nonzero(edges == 1)[0], np.nonzero(edges == -1)[0]):
             if e - s >= 2:
                 out.append((q[p, s:e], tips[p, s:e]))
+    return out
+
+
+def rotation_candidates(ws: Workspace, cand: Candidates) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Candidate sweeps that rotate the curved tube about the axis at fixed ``(beta1, beta2)``:
+    the tip traces a circle around the axis. One per lattice cell of the two tube lengths (through
+    that cell's first reachable voxel), split into runs of at most ``MAX_TURN`` rad whose tip stays
+    in the margin-shrunk volume and whose configuration is valid (the move is motion-checked again
+    when the plan is assembled, like every move)."""
+    robot = ws.robot
+    if not len(cand):
+        return []
+    vs = ws.hematoma.voxel_size
+    l1, l2 = robot.lengths(cand.q)
+    cell = np.stack([np.round(l1 / (LATTICE * vs)), np.round(l2 / (LATTICE * vs))], axis=1)
+    _, first = np.unique(cell, axis=0, return_index=True)
+    rep = cand.q[np.sort(first)]
+    d = np.maximum(robot.tip_offset(rep), 1e-6)
+    keep = d >= vs  # tips on or near the axis barely move when turning
+    rep, d = rep[keep], d[keep]
+    out = []
+    for q0, dist in zip(rep, d):
+        n = int(np.ceil(2 * np.pi * dist / SAMPLE_MM))
+        alpha = q0[2] + np.linspace(-np.pi, np.pi, n, endpoint=False)
+        qs = np.repeat(q0[None], n, axis=0)
+        qs[:, 2] = robot.angle_difference(0.0, alpha) if robot.free_rotation else alpha
+        tips = transform_points(ws.robot_to_ras, robot.fk(qs))
+        ijk = np.rint(tips @ ws.tips.ras_to_ijk[:3, :3].T + ws.tips.ras_to_ijk[:3, 3]).astype(np.int64)
+        ok = np.all((ijk >= 0) & (ijk < np.array(ws.tips.shape)), axis=1)
+        ok[ok] = ws.tips.mask[tuple(ijk[ok].T)]
+        ok[ok] = ws.valid(qs[ok])
+        if ok.all():  # a whole circle: cut it where it started
+            ok[0] = False
+        if not ok.any():
+            continue
+        shift = int(np.argmin(ok))  # start at an invalid sample so no run wraps around
+        ok, qs, tips = np.roll(ok, -shift), np.roll(qs, -shift, axis=0), np.roll(tips, -shift, axis=0)
+        edges = np.diff(np.concatenate([[0], ok.astype(np.int8), [0]]))
+        per = max(2, int(MAX_TURN / (2 * np.pi / n)))
+        for s0, e0 in zip(np.nonzero(edges == 1)[0], np.nonzero(edges == -1)[0]):
+            for s1 in range(s0, e0 - 1, per):
+                e1 = min(s1 + per + 1, e0)
+                if e1 - s1 >= 2:
+                    out.append((qs[s1:e1], tips[s1:e1]))
     return out
 
 
@@ -161,9 +213,9 @@ def prune_waypoints(ws: Workspace, cover: "_Cover", q: np.ndarray, tips: np.ndar
     """Drop every waypoint whose neighbours can be joined directly without losing a target voxel.
 
     A waypoint ``k`` goes when the move ``k-1 -> k+1`` passes the motion check, keeps the tip in
-    the margin-shrunk volume, does not jump more than ``jump_mm`` (unless both moves it replaces
-    slide along the same sweep), and sweeps every target voxel that only the two moves through
-    ``k`` swept. Counts of how many moves sweep each voxel make each test local."""
+    the margin-shrunk volume, jumps no farther than ``jump_mm`` or the longer sweep it replaces
+    (so no move jumps farther than one the plan already makes directly), and sweeps every target
+    voxel that only the two moves through ``k`` swept. Counts of how many moves sweep each voxel make each test local."""
     n = len(q)
     if n < 3:
         return q, tips, direct
@@ -188,7 +240,10 @@ def prune_waypoints(ws: Workspace, cover: "_Cover", q: np.ndarray, tips: np.ndar
             after = counts[both] - np.isin(both, old1) - np.isin(both, old2)
             lost = both[(after <= 0) & flat_target[both]]
             same_sweep = slide[(a, k)] and slide[(k, b)] and np.allclose(q[a, 1:], q[b, 1:], atol=1e-9)
-            ok = same_sweep or np.linalg.norm(tips[b] - tips[a]) <= jump_mm
+            # the joined move may jump as far as the longer direct move it replaces, or jump_mm
+            limit = max([jump_mm] + [float(np.linalg.norm(tips[y] - tips[x])) for x, y in ((a, k), (k, b))
+                                     if slide[(x, y)]])
+            ok = same_sweep or np.linalg.norm(tips[b] - tips[a]) <= limit
             if ok:
                 path = move_tips(ws, q[a], q[b])
                 vox = cover.voxels_of(path)
@@ -229,7 +284,7 @@ class AspirationPlanner:
         cover = _Cover(ws, cand.aspiration_radius_mm)
         cand_vox = cover.voxels_of(cand.tips_ras)
         universe = cover.covered(cand_vox)
-        sweeps = sweep_candidates(ws, cand)
+        sweeps = sweep_candidates(ws, cand) + rotation_candidates(ws, cand)
         sets = [cover.covered(cover.voxels_of(t)) for _, t in sweeps]
         sets += [cover.covered(cover.voxels_of(t[None])) for t in cand.tips_ras]
         costs = np.array([len(t) for _, t in sweeps] + [0] * len(cand), float)
@@ -268,8 +323,10 @@ class AspirationPlanner:
             else:
                 heads = np.array([elems[e][0][0] for e in pool])
                 tails = np.array([elems[e][0][-1] for e in pool])
-                c_head = robot.cost(np.broadcast_to(q_cur, heads.shape), heads, params.weights)
-                c_tail = robot.cost(np.broadcast_to(q_cur, tails.shape), tails, params.weights)
+                # the cost of a move here is its time at the velocity limits: rotations, slow at
+                # 2.5 mm/s of the tip, weigh as much as they take (Eq. 10 barely counts them)
+                c_head = robot.move_time(np.broadcast_to(q_cur, heads.shape), heads)
+                c_tail = robot.move_time(np.broadcast_to(q_cur, tails.shape), tails)
                 c = np.minimum(c_head, c_tail)
                 ties = np.nonzero(c <= c.min() + 1e-9)[0]
                 k = ties[np.argmin(priority[pool[ties]])]

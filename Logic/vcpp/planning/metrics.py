@@ -11,6 +11,9 @@
 * ``est_time_s`` (and ``est_time_min``): the execution model, the same for every planner:
   each synchronous move at the actuator velocity limits (the slowest joint sets the pace)
   plus a dwell of ``dwell_s`` (default 1 s) at every visited waypoint (vias: none).
+* ``swept_coverage_in_margin``: the part of ``swept_coverage`` swept while the tip keeps the
+  safety margin; ``tip_path_outside_margin_fraction``: the share of the tip path closer to the
+  wall than the margin (moves between voxels, retractions through vias).
 * Outcome measures: ``removed_ml`` / ``removed_fraction`` (the swept volume), ``residual_ml``,
   ``margin_loss_ml`` (hematoma minus the margin-shrunk volume), ``meets_residual_15ml``
   (MISTIE III's end-of-treatment target) and ``meets_reduction_70pct`` (its surgical-performance
@@ -78,6 +81,22 @@ def swept_by_plan(ws: Workspace, q: np.ndarray, radius_mm: float) -> np.ndarray:
     return swept_mask(ws, transform_points(ws.robot_to_ras, pts), radius_mm)
 
 
+def sweep_split(ws: Workspace, q: np.ndarray, radius_mm: float) -> tuple[np.ndarray, np.ndarray, float]:
+    """What the tip path of ``q`` sweeps: all of it, the part swept while the tip keeps the safety
+    margin (its nearest voxel in the margin-shrunk volume), and the share of the path's samples
+    (half a voxel apart) where the tip is closer to the wall than the margin."""
+    if not len(q):
+        empty = np.zeros(ws.hematoma.shape, bool)
+        return empty, empty, 0.0
+    pts = transform_points(ws.robot_to_ras, tip_path(ws, q, ws.hematoma.voxel_size / 2))
+    ijk = np.rint(ws.tips.ras_to_ijk_points(pts)).astype(np.int64)
+    ok = np.all((ijk >= 0) & (ijk < np.array(ws.tips.shape)), axis=1)
+    inside = np.zeros(len(pts), bool)
+    inside[ok] = ws.tips.mask[tuple(ijk[ok].T)]
+    return (swept_mask(ws, pts, radius_mm), swept_mask(ws, pts[inside], radius_mm),
+            float(1.0 - inside.mean()) if len(pts) else 0.0)
+
+
 def within_radius(grid, tip_ras: np.ndarray, radius_mm: float) -> np.ndarray:
     """Voxels of ``grid``'s mask whose centre lies within ``radius_mm`` of one of the RAS points
     (each point taken at its nearest voxel centre)."""
@@ -110,7 +129,7 @@ def compute_metrics(ws: Workspace, reach: Reachability, plan: Plan, aspiration_r
     else:
         dist_q = cost_sum = est_time = 0.0
     dist_r3 = tip_path_length(ws, q) if len(q) else 0.0
-    swept = swept_by_plan(ws, q, aspiration_radius)
+    swept, in_margin_swept, outside = sweep_split(ws, q, aspiration_radius)
     swept_ml = float(swept.sum() * ws.hematoma.voxel_volume_mm3 / 1000)
     residual = ws.hematoma.volume_ml - swept_ml
     removed_fraction = swept_ml / ws.hematoma.volume_ml if ws.hematoma.voxels else 0.0
@@ -133,6 +152,8 @@ def compute_metrics(ws: Workspace, reach: Reachability, plan: Plan, aspiration_r
         "dwell_s": float(dwell_s),
         "aspiration_radius_mm": float(aspiration_radius),
         "swept_coverage": float(swept.sum() / n_h) if n_h else 0.0,
+        "swept_coverage_in_margin": float(in_margin_swept.sum() / n_h) if n_h else 0.0,
+        "tip_path_outside_margin_fraction": outside,
         "predicted_residual_ml": float(residual),
         "residual_ml": float(residual),
         "removed_ml": swept_ml,

@@ -1,0 +1,60 @@
+"""The aspiration planner against VCPP and the layered baseline on every shipped case.
+
+    python benchmarks/bench_aspiration.py
+
+For aspiration radii 1.5, 2 and 3 mm: waypoints, estimated execution (minutes: moves at the
+velocity limits plus a 1 s dwell per visited waypoint, the same model for every planner),
+swept coverage (all of it, and the part swept with the tip inside the safety margin), the
+predicted residual, and the ratios VCPP / aspiration. Planning time of the aspiration planner
+in the last column.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from bench_planning import machine  # noqa: E402
+
+from vcpp.plan.document import PlannerParams, PlanRequest  # noqa: E402
+from vcpp.planning.pipeline import plan_prepared, prepare, warm_up  # noqa: E402
+from vcpp.volume.markups import read_trajectory  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def main() -> None:
+    print(f"machine: {machine()}")
+    warm_up()
+    head = (f"{'case':<6}{'r mm':>5}{'planner':>11}{'wayp.':>7}{'min':>7}{'swept %':>8}{'in-margin %':>12}"
+            f"{'residual ml':>12}{'wp x':>6}{'time x':>7}{'d swept':>8}{'d in-m.':>8}{'plan s':>7}")
+    print(head)
+    print("-" * len(head))
+    for case in range(1, 8):
+        e, t = read_trajectory(ROOT / "Resources" / "Phantoms" / f"case{case}.trajectory.mrk.json")
+        for r in (1.5, 2.0, 3.0):
+            req = PlanRequest(str(ROOT / "Resources" / "Phantoms" / f"case{case}.seg.nrrd"), tuple(e), tuple(t),
+                              aspiration_radius_mm=r)
+            prep = prepare(req)
+            res = {}
+            for planner in ("vcpp", "layered", "aspiration"):
+                t0 = time.perf_counter()
+                res[planner] = plan_prepared(req, prep, PlannerParams(planner=planner)).metrics
+                res[planner]["_s"] = time.perf_counter() - t0
+            v = res["vcpp"]
+            for planner, m in res.items():
+                extra = ""
+                if planner == "aspiration":
+                    extra = (f"{v['waypoints'] / m['waypoints']:6.1f}{v['est_time_min'] / m['est_time_min']:7.1f}"
+                             f"{100 * (m['swept_coverage'] - v['swept_coverage']):+8.2f}"
+                             f"{100 * (m['swept_coverage_in_margin'] - v['swept_coverage_in_margin']):+8.2f}"
+                             f"{m['_s']:7.2f}")
+                print(f"{'case' + str(case):<6}{r:5.1f}{planner:>11}{m['waypoints']:7d}{m['est_time_min']:7.1f}"
+                      f"{100 * m['swept_coverage']:8.1f}{100 * m['swept_coverage_in_margin']:12.1f}"
+                      f"{m['residual_ml']:12.2f}{extra}", flush=True)
+
+
+if __name__ == "__main__":
+    main()
