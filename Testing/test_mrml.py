@@ -226,3 +226,24 @@ def test_sources_parse_as_python_3_9_for_slicer_5_8():
         # PEP 604 unions are fine in annotations only when annotations are not evaluated
         if " | " in src and f.name != "VCPPModule.py":
             assert "from __future__ import annotations" in src, f.name
+
+
+def test_suggested_trajectory_from_a_segment_in_memory_sets_the_line(tmp_path):
+    """What 'Suggest trajectory' does: the search on a segment of the scene, then a row sets the line."""
+    from vcpp.plan.document import PlanRequest
+    from vcpp.trajectory import search
+
+    scene = slicer.vtkMRMLScene()
+    node = load_with_slicer(scene, PHANTOMS / "case6.seg.nrrd")
+    sid = node.GetSegmentation().GetNthSegmentID(0)
+    e, t = read_trajectory(PHANTOMS / "case6.trajectory.mrk.json")
+    req = PlanRequest(str(PHANTOMS / "case6.seg.nrrd"), tuple(e), tuple(t))
+    from_scene = search(req, tuple(t), None, 20.0, 5, ["r17"], hematoma=mm.segment_to_hematoma(node, sid))
+    from_file = search(req, tuple(t), None, 20.0, 5, ["r17"])
+    assert [round(c.residual_ml, 6) for c in from_scene.candidates] == [round(c.residual_ml, 6) for c in from_file.candidates]
+    line = scene.AddNode(slicer.vtkMRMLMarkupsLineNode())
+    best = from_scene.best[0].row(from_scene.hematoma_ml)
+    mm.set_line_points(line, [best["entry_r"], best["entry_a"], best["entry_s"]],
+                       [best["target_r"], best["target_a"], best["target_s"]])
+    got_e, got_t = mm.line_points(line)
+    assert np.allclose(got_e, from_scene.best[0].entry_ras) and np.allclose(got_t, from_scene.best[0].target_ras)

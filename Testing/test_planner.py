@@ -91,10 +91,12 @@ def test_reported_metrics_equal_recomputed_ones(case6, planner):
     assert m["visits"] + m["via_points"] == len(q)
     assert m["coverage"] == pytest.approx(visited_mask(res).sum() / ws.hematoma.voxels)
     assert m["reachable_fraction"] == pytest.approx(prep.reach.fraction)
-    # the estimated time: the slowest joint at its velocity limit, move by move
+    # the estimated time: the slowest joint at its velocity limit, move by move, and the dwell
+    # (1 s by default) at every waypoint that visits a voxel
     t = sum(max(abs(b[0] - a[0]) / 2.5, abs(b[1] - a[1]) / 2.5,
                 abs((b[2] - a[2] + np.pi) % (2 * np.pi) - np.pi) / (2.5 / ws.robot.r)) for a, b in zip(q[:-1], q[1:]))
-    assert m["est_time_s"] == pytest.approx(t, rel=1e-9)
+    assert m["est_time_s"] == pytest.approx(t + 1.0 * m["visits"], rel=1e-9)
+    assert m["est_time_min"] == pytest.approx(m["est_time_s"] / 60)
     assert set(res.timing) == {"read_s", "grid_s", "reachability_s", "tour_s", "metrics_s"}
     assert m["planning_time_s"] == pytest.approx(sum(res.timing.values()))
 

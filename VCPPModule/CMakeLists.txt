@@ -47,6 +47,7 @@ set(VCPP_LOGIC_SCRIPTS
   vcpp/plan/journal.py
   vcpp/progress.py
   vcpp/planning/__init__.py
+  vcpp/planning/aspiration.py
   vcpp/planning/layered.py
   vcpp/planning/metrics.py
   vcpp/planning/pipeline.py
@@ -64,6 +65,7 @@ set(VCPP_LOGIC_SCRIPTS
   vcpp/robot/entry.py
   vcpp/robot/kinematics.py
   vcpp/study.py
+  vcpp/trajectory.py
   vcpp/volume/__init__.py
   vcpp/volume/grid.py
   vcpp/volume/io.py

@@ -110,6 +110,9 @@ class VCPPModuleWidget(ScriptedLoadableModuleWidget, VTKObservationMixin):
         self.ui.postSegmentationSelector.connect("currentNodeChanged(vtkMRMLNode*)",
                                                  self.ui.postSegmentSelector.setCurrentNode)
         self.ui.surveyButton.connect("clicked(bool)", self.onSurvey)
+        self.ui.suggestButton.connect("clicked(bool)", self.onSuggest)
+        self.ui.suggestTable.connect("cellClicked(int,int)", self.onSuggestionClicked)
+        self._suggestions = []
         self.ui.planButton.connect("clicked(bool)", self.onPlan)
         self.ui.executeButton.connect("clicked(bool)", self.onExecute)
         self.ui.stopButton.connect("clicked(bool)", self.onStop)
@@ -171,6 +174,22 @@ class VCPPModuleWidget(ScriptedLoadableModuleWidget, VTKObservationMixin):
                 for c, text in enumerate((row["tube"], f"{100 * row['reachable_fraction']:.1f} %",
                                           f"{100 * row['coverage']:.1f} %", f"{row['dist_r3']:.0f}")):
                     t.setItem(r, c, qt.QTableWidgetItem(text))
+
+    def onSuggest(self) -> None:
+        rows = self._run("suggest a trajectory", lambda: self.logic.suggestTrajectories(self._parameterNode, self._segment_id()))
+        if rows:
+            self._suggestions = rows
+            t = self.ui.suggestTable
+            t.setRowCount(len(rows))
+            for r, row in enumerate(rows):
+                for c, text in enumerate((row["tube"], f"{row['angle_from_reference_deg']:.1f}",
+                                          f"{row['predicted_residual_ml']:.2f}",
+                                          f"{100 * row['predicted_removed_fraction']:.1f} %")):
+                    t.setItem(r, c, qt.QTableWidgetItem(text))
+
+    def onSuggestionClicked(self, row: int, column: int) -> None:
+        if 0 <= row < len(self._suggestions):
+            self._run("set the trajectory", lambda: self.logic.applySuggestion(self._parameterNode, self._suggestions[row]))
 
     def onPlan(self) -> None:
         res = self._run("plan", lambda: self.logic.plan(self._parameterNode, self._segment_id()))
@@ -278,6 +297,26 @@ class VCPPModuleLogic(ScriptedLoadableModuleLogic):
         for r in rows:
             r["recommended"] = r["tube"] == best["tube"]
         return rows
+
+    def suggestTrajectories(self, p, segment_id, candidates: int = 40, cone_deg: float = 30.0, best: int = 10):
+        """Rank directions within ``cone_deg`` of the trajectory line (every tube of the set) by the
+        predicted residual (vcpp.trajectory.search); rows best first, as in ranking.csv."""
+        from vcpp.robot.kinematics import SIMULATION_SET
+        from vcpp.trajectory import search
+
+        req = self._request(p)
+        # the segment in memory, through the same search the command line runs
+        result = search(req, req.target_ras, None, cone_deg, candidates, list(SIMULATION_SET),
+                        hematoma=self._hematoma(p, segment_id))
+        return [c.row(result.hematoma_ml) for c in result.best[:best]]
+
+    def applySuggestion(self, p, row: dict) -> None:
+        """Set the trajectory line to a suggested (entry, target) and the tube to its tube."""
+        from VCPPModuleLib import mrml
+
+        mrml.set_line_points(p.trajectory, [row["entry_r"], row["entry_a"], row["entry_s"]],
+                             [row["target_r"], row["target_a"], row["target_s"]])
+        p.tube = row["tube"]
 
     def _show_tube(self, p, name: str, q) -> None:
         import numpy as np

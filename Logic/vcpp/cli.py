@@ -49,9 +49,17 @@ def _add_input(p: argparse.ArgumentParser) -> None:
                    help="distance-transform erosion, or the paper's centroid shrink, Eq. (1)")
 
 
-def _add_robot(p: argparse.ArgumentParser) -> None:
+def _triple_or_auto(text: str):
+    return "auto" if text == "auto" else _triple(text)
+
+
+def _add_robot(p: argparse.ArgumentParser, target_auto: bool = False) -> None:
     p.add_argument("--entry", type=_triple, help="entry point on the skull, R,A,S mm")
-    p.add_argument("--target", type=_triple, help="a target point along the trajectory, R,A,S mm")
+    if target_auto:
+        p.add_argument("--target", type=_triple_or_auto, default="auto",
+                       help="target point R,A,S mm, or 'auto': the point deepest inside the hematoma")
+    else:
+        p.add_argument("--target", type=_triple, help="a target point along the trajectory, R,A,S mm")
     p.add_argument("--trajectory", help="a Slicer markups line (.mrk.json): entry, target (instead of --entry/--target)")
     p.add_argument("--radius", type=float, help="curved tube radius in mm (Lc = r*pi, Ls1 = Ls2 = 160)")
     p.add_argument("--tube", help=f"a named tube: paper-physical, r17, r19, r21, r23 (default: {defaults.TUBE})")
@@ -411,6 +419,75 @@ def cmd_tubes(args) -> int:
     return 0
 
 
+# ----------------------------------------------------------- trajectory ---
+def cmd_trajectory(args) -> int:
+    from dataclasses import replace
+
+    from .plan.document import PlannerParams, PlanRequest
+    from .progress import ProgressReporter
+    from .study import parse_tubes
+    from .trajectory import search, write_search
+    from .workflows import plan_and_write
+
+    if args.entry is None and not args.entry_region:
+        raise VCPPError("give the reference entry point --entry R,A,S (the cone is around it), or --entry-region FILE")
+    if args.best < 0:
+        raise VCPPError(f"--plans must be 0 or more, got {args.best}")
+    target = args.target
+    entry = args.entry if args.entry is not None else (0.0, 0.0, 0.0)
+    tubes = parse_tubes(args.tubes)
+    req = PlanRequest(args.input, entry, target if target != "auto" else (0.0, 0.0, 1.0),
+                      robot=_robot(args) if (args.tube or args.radius) else _robot_named(tubes[0]),
+                      segment=args.segment, label=args.label, component=args.component, voxel_size=args.voxel_size,
+                      margin_mm=args.margin, margin_method=args.margin_method, avoid=args.avoid,
+                      avoid_files=args.avoid_file, clearance_mm=args.clearance,
+                      aspiration_radius_mm=args.aspiration_radius)
+    if target == "auto" or args.entry is None:
+        from .volume.io import load_hematoma
+        from .trajectory import deepest_point
+
+        lv = load_hematoma(args.input, args.segment, args.label, args.voxel_size, args.component)
+        tgt = deepest_point(lv.grid) if target == "auto" else np.asarray(target)
+        if args.entry is None:  # the region's centre as the reference
+            from .volume.markups import read_control_points
+
+            entry = tuple(read_control_points(args.entry_region)[1].mean(axis=0))
+        req = replace(req, entry_ras=entry, target_ras=tuple(tgt))
+    report = ProgressReporter()
+    res = search(req, target, args.entry_region, args.cone, args.candidates, tubes,
+                 progress=lambda d, n, w: report.update(d, n, w))
+    report.close()
+    files = write_search(res, args.out, args.best)
+    ok = res.best
+    print(f"{len(res.candidates)} candidates ({sum(c.status != 'ok' for c in res.candidates)} refused) scored in "
+          f"{res.seconds:.1f} s; {res.hematoma_ml:.1f} ml hematoma, target {np.round(res.target_ras, 1).tolist()}")
+    print(f"{'rank':>4} {'tube':<8}{'from ref.':>10}{'reachable':>10}{'residual ml':>12}{'removed':>9}")
+    for i, c in enumerate(ok[:max(args.best, 5)]):
+        print(f"{i + 1:>4} {c.tube:<8}{c.angle_deg:9.1f}°{c.reachable_voxels:10d}{c.residual_ml:12.2f}"
+              f"{100 * c.covered_ml / res.hematoma_ml:8.1f}%")
+    if res.reference is not None and res.reference.status == "ok" and ok:
+        gain = res.reference.residual_ml - ok[0].residual_ml
+        print(f"the given trajectory leaves {res.reference.residual_ml:.2f} ml; the best {ok[0].residual_ml:.2f} ml "
+              f"({gain:+.2f} ml less)")
+    for i, c in enumerate(ok[:args.best]):
+        preq = replace(req, entry_ras=tuple(c.entry_ras), target_ras=tuple(c.target_ras), robot=_robot_named(c.tube),
+                       params=PlannerParams(planner=args.planner))
+        made = plan_and_write(preq, [args.planner], Path(args.out) / f"plan_{i + 1}")
+        m = made.results[0].metrics
+        print(f"plan {i + 1}: {m['waypoints']} waypoints, about {m['est_time_min']:.0f} min, predicted residual "
+              f"{m['residual_ml']:.2f} ml ({res.hematoma_ml * (1 - m['swept_coverage_in_margin']):.2f} ml counting only "
+              f"what is swept with the tip inside the margin); "
+              f"wrote {made.files[0]['plan']}")
+    print(f"wrote {', '.join(str(f) for f in files.values())}")
+    return 0
+
+
+def _robot_named(tube: str):
+    from .robot.kinematics import resolve_robot
+
+    return resolve_robot(tube)
+
+
 # -------------------------------------------------------------- execute ----
 def cmd_execute(args) -> int:
     from .link.execution import PlanExecution, format_progress
@@ -572,6 +649,21 @@ def build_parser() -> argparse.ArgumentParser:
     _add_robot(p)
     p.add_argument("--radii", default="17,19,21,23,paper-physical", help="tubes: radii in mm, names, or FROM:TO:STEP")
     p.set_defaults(func=cmd_tubes)
+
+    p = command("trajectory", "rank candidate trajectories and tubes by the residual they leave; plan the best")
+    _add_input(p)
+    _add_robot(p, target_auto=True)
+    p.add_argument("--entry-region", help="a markups file whose control points are the candidate entry points")
+    p.add_argument("--cone", type=float, default=30.0, help="candidate directions within this many degrees of the "
+                   "reference trajectory (--entry -> target)")
+    p.add_argument("--candidates", type=int, default=50, help="candidate directions (each with every tube)")
+    p.add_argument("--tubes", default=defaults.TUBE, help="tubes to try: radii in mm, names, or FROM:TO:STEP")
+    p.add_argument("--aspiration-radius", type=float, default=defaults.ASPIRATION_RADIUS_MM,
+                   help="radius (mm) the suction clears around the tip")
+    p.add_argument("--plans", dest="best", type=int, default=3, help="full plans (and markups lines) for the best N")
+    p.add_argument("--planner", default="aspiration", help=f"planner of those plans. {_planner_help()}")
+    p.add_argument("--out", required=True, help="output folder")
+    p.set_defaults(func=cmd_trajectory)
 
     p = command("execute", "send a plan to the robot controller over OpenIGTLink and monitor it")
     p.add_argument("plan", help="plan.json")

@@ -114,6 +114,15 @@ def line_points(line_node) -> tuple[np.ndarray, np.ndarray]:
     return pts[0], pts[1]
 
 
+def set_line_points(line_node, entry_ras, target_ras) -> None:
+    """Put entry and target (world RAS mm) as the two control points of a markups line."""
+    if line_node is None:
+        raise VCPPError("no trajectory line selected: choose or create a markups line first")
+    line_node.RemoveAllControlPoints()
+    line_node.AddControlPointWorld(*[float(v) for v in entry_ras], "Entry")
+    line_node.AddControlPointWorld(*[float(v) for v in target_ras], "Target")
+
+
 # ------------------------------------------------------------- nodes out ---
 def get_or_add(scene, cls_name: str, name: str):
     """The node of class ``cls_name`` named ``name``, created if there is none (no duplicates on re-plan)."""

@@ -108,9 +108,16 @@ def within_radius(grid, tip_ras: np.ndarray, radius_mm: float) -> np.ndarray:
         return mark
     if radius_mm <= 0:
         return mark & grid.mask
-    # distance from each voxel centre to the nearest marked voxel centre, minus the sub-voxel rounding
-    dist = ndimage.distance_transform_edt(~mark, sampling=grid.spacing)
-    return (dist <= radius_mm) & grid.mask
+    # distance from each voxel centre to the nearest marked voxel centre, computed only on the
+    # box the radius can reach around the marked voxels (the same answer, a fraction of the work)
+    pad = np.ceil(radius_mm / np.asarray(grid.spacing, float)).astype(int) + 1
+    lo = np.maximum(ijk[ok].min(axis=0) - pad, 0)
+    hi = np.minimum(ijk[ok].max(axis=0) + pad + 1, np.array(grid.shape))
+    box = tuple(slice(a, b) for a, b in zip(lo, hi))
+    dist = ndimage.distance_transform_edt(~mark[box], sampling=grid.spacing)
+    out = np.zeros(grid.shape, dtype=bool)
+    out[box] = (dist <= radius_mm) & grid.mask[box]
+    return out
 
 
 def compute_metrics(ws: Workspace, reach: Reachability, plan: Plan, aspiration_radius: float = 2.0,
