@@ -191,6 +191,7 @@ METRIC_ROWS = [
     ("coverage", "coverage of the hematoma", lambda v: f"{100 * v:.1f} %"),
     ("coverage_shrunk", "coverage of the shrunk hematoma", lambda v: f"{100 * v:.1f} %"),
     ("reachable_fraction", "reachable fraction", lambda v: f"{100 * v:.1f} %"),
+    ("waypoints", "waypoints", str),
     ("visits", "visits", str),
     ("via_points", "intermediate configurations", str),
     ("dist_q", "distQ (sum |dq|)", lambda v: f"{v:.1f}"),
@@ -198,7 +199,11 @@ METRIC_ROWS = [
     ("dist_r3", "distR3 tip path (mm)", lambda v: f"{v:.1f}"),
     ("est_time_s", "estimated execution (min)", lambda v: f"{v / 60:.1f}"),
     ("swept_coverage", "swept coverage (aspiration radius)", lambda v: f"{100 * v:.1f} %"),
+    ("swept_coverage_in_margin", "  of it with the tip inside the margin", lambda v: f"{100 * v:.1f} %"),
+    ("tip_path_outside_margin_fraction", "tip path closer than the margin", lambda v: f"{100 * v:.1f} %"),
+    ("removed_fraction", "predicted removal", lambda v: f"{100 * v:.1f} %"),
     ("predicted_residual_ml", "predicted residual (ml)", lambda v: f"{v:.2f}"),
+    ("margin_loss_ml", "volume inside the margin band (ml)", lambda v: f"{v:.2f}"),
     ("planning_time_s", "planning time (s)", lambda v: f"{v:.3f}"),
 ]
 TIMING_ROWS = [
@@ -217,9 +222,13 @@ def print_metrics(results: list, names: list[str]) -> None:
         if all(key in r.timing for r in results):
             print(f"{label:<{width}}" + "".join(f"{fmt(r.timing[key]):>14}" for r in results))
     for r in results:
-        if not r.metrics["residual_within_target"]:
-            print(f"{r.plan.params.planner}: predicted residual {r.metrics['predicted_residual_ml']:.1f} ml is above the "
-                  f"clinical target of {r.metrics['residual_target_ml']:g} ml")
+        m = r.metrics
+        verdict = []
+        verdict.append(f"residual {m['residual_ml']:.1f} ml {'meets' if m['meets_residual_15ml'] else 'misses'} "
+                       f"the <= {m['residual_target_ml']:g} ml target (MISTIE III)")
+        verdict.append(f"removal {100 * m['removed_fraction']:.0f} % {'meets' if m['meets_reduction_70pct'] else 'misses'} "
+                       f"the >= 70 % reduction")
+        print(f"{r.plan.params.planner}: predicted " + "; ".join(verdict))
 
 
 def _planners(text: str) -> list[str]:
@@ -284,7 +293,7 @@ def cmd_demo(args) -> int:
     print(f"VCPP demo on the shipped phantom {case.name}; results go to {out.resolve()}")
     request = PlanRequest(str(case), tuple(entry), tuple(target), robot=resolve_robot(args.tube),
                           params=PlannerParams(seed=args.seed))
-    planners = ["vcpp", "layered"]
+    planners = ["vcpp", "layered", "aspiration"]
     made = plan_and_write(request, planners, out)
     prep = made.results[0].prepared
     lv, mr = prep.loaded, prep.margin
@@ -295,8 +304,10 @@ def cmd_demo(args) -> int:
         print(f"wrote {', '.join(str(f) for f in files.values())}")
     print(f"wrote {made.overview_picture}")
     print_metrics(made.results, planners)
-    a, b = (r.metrics["dist_q"] for r in made.results)
-    print(f"distQ ratio VCPP / layered: {a / b if b else float('nan'):.3f}")
+    v, lay, asp = (r.metrics for r in made.results)
+    print(f"distQ ratio VCPP / layered: {v['dist_q'] / lay['dist_q'] if lay['dist_q'] else float('nan'):.3f}; "
+          f"the aspiration planner needs {v['waypoints'] / max(asp['waypoints'], 1):.0f}x fewer waypoints and "
+          f"{v['est_time_s'] / max(asp['est_time_s'], 1e-9):.1f}x less time than VCPP")
     # the loop after the new CT: simulated aspiration of the VCPP plan, stopped a quarter of the way
     loop = simulated_round(made.files[0]["plan"], out, stop_fraction=0.25, radius_mm=request.aspiration_radius_mm)
     print(f"\nsimulated procedure: {request.aspiration_radius_mm:g} mm aspiration along the tip path up to waypoint "
@@ -338,7 +349,7 @@ def cmd_simulate(args) -> int:
     from .volume.io import load_hematoma
 
     doc = load_plan(args.plan)
-    req = doc.request
+    req = doc.inputs("vcpp simulate")
     pre = load_hematoma(req.input, req.segment, req.label, req.voxel_size, req.component)
     post = aspirate(pre.grid, tip_path_ras(doc, args.upto), args.radius)
     write_scan(args.out, post, oblique=not args.same_grid)
@@ -692,7 +703,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--refuse", type=int, default=-1, help="fault: refuse the target with this waypoint index (-1: none)")
     p.set_defaults(func=cmd_controller)
 
-    p = command("demo", "plan a shipped phantom with both planners, simulate a partial procedure, compare and re-plan")
+    p = command("demo", "plan a shipped phantom with the three planners, simulate a partial procedure, compare and re-plan")
     p.add_argument("--case", default="case3", help="shipped phantom case1 .. case7")
     p.add_argument("--tube", default=defaults.TUBE, help="tube")
     p.add_argument("--seed", type=int, default=defaults.SEED, help="seed of the tie-breaking")

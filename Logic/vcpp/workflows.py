@@ -100,7 +100,7 @@ def simulated_round(plan_path: str | os.PathLike, out_dir: str | os.PathLike, st
     doc = load_plan(plan_path)
     if len(doc) == 0:
         raise VCPPError(f"{plan_path} has no waypoints: nothing to simulate")
-    req = doc.request
+    req = doc.inputs("simulating the procedure")
     pre = load_hematoma(req.input, req.segment, req.label, req.voxel_size, req.component)
     out = Path(out_dir)
     upto = int(stop_fraction * (len(doc) - 1))

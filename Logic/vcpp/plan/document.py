@@ -197,7 +197,7 @@ class PlanDocument:
     ``voxel`` (n, 3) int with ``-1`` rows where no voxel is visited.
     """
 
-    request: PlanRequest
+    request: Optional[PlanRequest]  # None for a plan made elsewhere that says only how to move
     robot: Robot
     robot_to_ras: np.ndarray
     kind: list[str]
@@ -239,7 +239,7 @@ class PlanDocument:
             "version": PLAN_VERSION,
             "vcpp_version": self.vcpp_version,
             "units": {"q": ["mm", "mm", "rad"], "tip_ras": "mm (RAS)", "voxel": "index [i, j, k] of the planning grid"},
-            "inputs": self.request.to_dict(),
+            "inputs": None if self.request is None else self.request.to_dict(),
             "robot": self.robot.to_dict(),
             "robot_to_ras": np.asarray(self.robot_to_ras, float).tolist(),
             "grid": None if self.grid_ijk_to_ras is None else
@@ -315,7 +315,8 @@ class PlanDocument:
             raise PlanFileError(f"{p}: robot_to_ras must be a finite 4x4 matrix")
         g = doc.get("grid") or None
         return cls(
-            request=PlanRequest.from_dict(doc.get("inputs") or {}), robot=robot, robot_to_ras=robot_to_ras,
+            request=PlanRequest.from_dict(doc["inputs"]) if doc.get("inputs") else None, robot=robot,
+            robot_to_ras=robot_to_ras,
             kind=kind, q=q, tip_ras=tip, voxel=voxel,
             grid_ijk_to_ras=None if g is None else np.array(g["ijk_to_ras"], float),
             grid_shape=None if g is None else tuple(int(v) for v in g["shape"]),
@@ -323,6 +324,13 @@ class PlanDocument:
             metrics=dict(doc.get("metrics") or {}), timing=dict(doc.get("timing") or {}),
             notes=list(doc.get("notes") or []), warnings=list(doc.get("warnings") or []),
             vcpp_version=str(doc.get("vcpp_version", "")), source=p)
+
+    def inputs(self, what: str) -> PlanRequest:
+        """What the plan was made from, needed for ``what``; a clear error for a plan without inputs."""
+        if self.request is None:
+            raise PlanFileError(f"{self.source} does not say what it was planned from ('inputs'), which {what} needs: "
+                                "use a plan.json written by vcpp plan")
+        return self.request
 
     def check_limits(self) -> None:
         """Every waypoint within the robot's joint limits, else :class:`PlanFileError` naming the first."""

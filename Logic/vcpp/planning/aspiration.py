@@ -64,29 +64,50 @@ def ball_offsets(spacing: np.ndarray, radius_mm: float) -> np.ndarray:
 
 
 class _Cover:
-    """Target voxels and what each candidate covers of them (flat indices into the hematoma grid)."""
+    """Target voxels and what each candidate covers of them.
+
+    Sets are flat indices into the hematoma grid padded by the ball's reach, so a ball is one
+    vector of index offsets (no bounds checks, no 3-D index arithmetic per candidate)."""
 
     def __init__(self, ws: Workspace, radius_mm: float):
         self.shape = np.array(ws.hematoma.shape)
-        self.mask = ws.hematoma.mask
-        self.offsets = ball_offsets(ws.hematoma.spacing, radius_mm)
-        self.ras_to_ijk = ws.hematoma.ras_to_ijk
         self.spacing = np.asarray(ws.hematoma.spacing, float)
         self.radius = float(radius_mm)
+        self.offsets = ball_offsets(self.spacing, radius_mm)
+        self.pad = np.abs(self.offsets).max(axis=0) if len(self.offsets) else np.zeros(3, int)
+        self.pshape = self.shape + 2 * self.pad
+        self.pmask = np.pad(ws.hematoma.mask, [(int(p), int(p)) for p in self.pad]).ravel()
+        strides = np.array([self.pshape[1] * self.pshape[2], self.pshape[2], 1], np.int64)
+        self.strides = strides
+        self.dflat = self.offsets @ strides
+        self.size = int(np.prod(self.pshape))
+        self.ras_to_ijk = ws.hematoma.ras_to_ijk
 
     def voxels_of(self, ras: np.ndarray) -> np.ndarray:
         """Nearest-voxel indices (n, 3) of RAS points, those inside the grid."""
         ijk = np.rint(ras @ self.ras_to_ijk[:3, :3].T + self.ras_to_ijk[:3, 3]).astype(np.int64)
         return ijk[np.all((ijk >= 0) & (ijk < self.shape), axis=1)]
 
+    def flat(self, ijk: np.ndarray) -> np.ndarray:
+        return (np.asarray(ijk, np.int64) + self.pad) @ self.strides
+
+    def centres(self, flat: np.ndarray) -> np.ndarray:
+        """Unpadded voxel indices (n, 3) of padded flat indices."""
+        return np.stack(np.unravel_index(flat, tuple(self.pshape)), axis=1) - self.pad
+
     def covered(self, ijk: np.ndarray) -> np.ndarray:
-        """Flat indices of hematoma voxels within the radius of the voxels ``ijk`` (the metric's rule)."""
+        """Hematoma voxels (padded flat indices) within the radius of the voxels ``ijk`` (the metric's rule)."""
         if not len(ijk):
             return np.zeros(0, np.int64)
-        pts = (np.unique(ijk, axis=0)[:, None, :] + self.offsets[None]).reshape(-1, 3)
-        pts = pts[np.all((pts >= 0) & (pts < self.shape), axis=1)]
-        flat = np.unique(np.ravel_multi_index(pts.T, self.shape))
-        return flat[self.mask.ravel()[flat]]
+        f = np.unique(self.flat(ijk))
+        c = np.unique((f[:, None] + self.dflat[None]).ravel())
+        return c[self.pmask[c]]
+
+    def covered_each(self, ijk: np.ndarray) -> list[np.ndarray]:
+        """:meth:`covered` of each single voxel of ``ijk``, vectorized."""
+        c = self.flat(ijk)[:, None] + self.dflat[None]
+        keep = self.pmask[c]
+        return [row[k] for row, k in zip(c, keep)]
 
 
 def sweep_candidates(ws: Workspace, cand: Candidates) -> list[tuple[np.ndarray, np.ndarray]]:
@@ -219,7 +240,7 @@ def prune_waypoints(ws: Workspace, cover: "_Cover", q: np.ndarray, tips: np.ndar
     n = len(q)
     if n < 3:
         return q, tips, direct
-    flat_target = np.zeros(int(np.prod(cover.shape)), bool)
+    flat_target = np.zeros(cover.size, bool)
     flat_target[target] = True
     seg = [cover.covered(cover.voxels_of(move_tips(ws, q[i], q[i + 1]))) for i in range(n - 1)]
     counts = np.zeros(len(flat_target), np.int32)
@@ -229,7 +250,6 @@ def prune_waypoints(ws: Workspace, cover: "_Cover", q: np.ndarray, tips: np.ndar
     cover_of = {(i, i + 1): seg[i] for i in range(n - 1)}
     slide = {(i, i + 1): bool(direct[i]) for i in range(n - 1)}
     alive = np.ones(n, bool)
-    ijk_centres = None
     for _ in range(3):
         changed = False
         k = nxt[0]
@@ -249,10 +269,8 @@ def prune_waypoints(ws: Workspace, cover: "_Cover", q: np.ndarray, tips: np.ndar
                 vox = cover.voxels_of(path)
                 ok = len(vox) == len(path) and bool(ws.tips.mask[tuple(vox.T)].all())
             if ok and len(lost):
-                if ijk_centres is None:
-                    ijk_centres = np.array(np.unravel_index(np.arange(len(flat_target)), tuple(cover.shape))).T
                 new_vox = np.unique(vox, axis=0)
-                d = ((ijk_centres[lost][:, None, :] - new_vox[None]) * cover.spacing).reshape(len(lost), -1, 3)
+                d = ((cover.centres(lost)[:, None, :] - new_vox[None]) * cover.spacing).reshape(len(lost), -1, 3)
                 ok = bool((np.linalg.norm(d, axis=2).min(axis=1) <= cover.radius + 1e-9).all())
             if ok:
                 ok = bool(ws.motions_valid(q[a][None], q[b][None])[0])
@@ -286,7 +304,9 @@ class AspirationPlanner:
         universe = cover.covered(cand_vox)
         sweeps = sweep_candidates(ws, cand) + rotation_candidates(ws, cand)
         sets = [cover.covered(cover.voxels_of(t)) for _, t in sweeps]
-        sets += [cover.covered(cover.voxels_of(t[None])) for t in cand.tips_ras]
+        # every reachable voxel (its centre is a voxel of the grid) as a stop of its own
+        cand_ijk = np.rint(cand.tips_ras @ cover.ras_to_ijk[:3, :3].T + cover.ras_to_ijk[:3, 3]).astype(np.int64)
+        sets += cover.covered_each(np.clip(cand_ijk, 0, cover.shape - 1))
         costs = np.array([len(t) for _, t in sweeps] + [0] * len(cand), float)
         # the last few target voxels would each need a stop of their own: leave up to
         # LEAVE_FRACTION of the hematoma's voxels to the sweeps of the moves in between

@@ -170,12 +170,13 @@ def compare(pre: str | os.PathLike | LoadedVolume, post: str | os.PathLike | Str
     or a :class:`Structure` in memory (the Slicer module passes segments without temporary files).
     ``post_to_pre_ras`` maps POST's RAS into PRE's (4x4; identity when the scans are registered)."""
     if plan is not None:
-        segment = segment or plan.request.segment
-        voxel_size = plan.request.voxel_size
+        req = plan.inputs("comparing on the plan's grid")
+        segment = segment or req.segment
+        voxel_size = req.voxel_size
     if isinstance(pre, LoadedVolume):
         pre_lv = pre
     else:
-        pre_lv = load_hematoma(pre, segment, label, voxel_size, "all" if plan is None else plan.request.component)
+        pre_lv = load_hematoma(pre, segment, label, voxel_size, "all" if plan is None else req.component)
     if plan is not None:
         _plan_grid_check(plan, pre_lv.grid)
     st = post if isinstance(post, Structure) else read_structure(post, post_segment, post_label)

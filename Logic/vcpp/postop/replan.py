@@ -74,7 +74,7 @@ def residual_on_plan_lattice(plan: PlanDocument, post: str | os.PathLike | Struc
     grid = covering_grid(ref, np.vstack([corners, ref.ijk_to_ras_points(np.array([[0, 0, 0], np.array(ref.shape) - 1]))]))
     mask = structure_onto(kind, data, grid, np.linalg.inv(t))
     original = None
-    req = plan.request
+    req = plan.inputs("re-planning")
     if req.input and Path(req.input).exists():
         pre = load_hematoma(req.input, req.segment, req.label, req.voxel_size, req.component)
         if pre.grid.shape == ref.shape and np.allclose(pre.grid.ijk_to_ras, ref.ijk_to_ras, atol=1e-6):
@@ -125,7 +125,7 @@ def replan(plan: PlanDocument, post: str | os.PathLike | Structure, current_q: n
         return ReplanResult("nothing-left", "nothing left to plan: the post-operative segmentation is empty", 0.0,
                             start_q=q0.tolist())
     # the original plan's frame, tube, margin and planner, starting from where the robot is
-    request = replace(plan.request, input=str(residual.source.get("file", "")), robot=robot, avoid=[], avoid_files=[])
+    request = replace(plan.inputs("re-planning"), input=str(residual.source.get("file", "")), robot=robot, avoid=[], avoid_files=[])
     request = request.with_params(start_q=tuple(q0), start_ras=None)
     try:
         prep = prepare(request, hematoma=residual, body_grid=body_grid)
