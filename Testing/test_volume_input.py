@@ -276,6 +276,14 @@ def test_cli_info_json():
         (["info", "{seg}", "--margin", "40"], "leaves nothing"),
         (["plan", "{seg}", "--entry", "0,0,0", "--out", "{out}"], "trajectory is missing"),
         (["plan", "{seg}", "--trajectory", "{traj}", "--out", "{flat}"], "File exists"),
+        (["plan", "{seg}", "--trajectory", "{traj}", "--aspiration-radius", "-2", "--out", "{out}"],
+         "--aspiration-radius must be a non-negative"),
+        (["plan", "{seg}", "--trajectory", "{traj}", "--aspiration-radius", "nan", "--out", "{out}"],
+         "--aspiration-radius must be a non-negative"),
+        (["plan", "{seg}", "--trajectory", "{traj}", "--radius", "-3", "--out", "{out}"], "--radius must be a positive"),
+        (["study", "{cases}", "--entries", "0", "--out", "{out}"], "--entries must be at least 1"),
+        (["info", "{zero}"], "the labelmap is empty"),
+        (["controller", "--port", "{busy}"], "uses that port"),
     ],
 )
 def test_cli_bad_input_is_one_line_exit_2_and_no_output(tmp_path, args, fragment):
@@ -284,10 +292,24 @@ def test_cli_bad_input_is_one_line_exit_2_and_no_output(tmp_path, args, fragment
     nrrd.write(str(tmp_path / "flat.nrrd"), np.ones((5, 5), np.uint8))
     nrrd.write(str(tmp_path / "float.nrrd"), np.random.default_rng(0).random((5, 5, 5)),
                {"space": "left-posterior-superior", "space directions": np.eye(3), "space origin": np.zeros(3)})
+    nrrd.write(str(tmp_path / "zero.nrrd"), np.zeros((6, 6, 6), np.uint8),
+               {"space": "left-posterior-superior", "space directions": np.eye(3), "space origin": np.zeros(3)})
+    (tmp_path / "cases").mkdir()
+    import shutil
+    import socket
+
+    shutil.copy(PHANTOMS / "case7.seg.nrrd", tmp_path / "cases")
+    busy = socket.socket()
+    busy.bind(("127.0.0.1", 0))
+    busy.listen(1)
     subst = {"{flat}": tmp_path / "flat.nrrd", "{float}": tmp_path / "float.nrrd",
              "{seg}": PHANTOMS / "case7.seg.nrrd", "{out}": tmp_path / "out",
-             "{traj}": PHANTOMS / "case7.trajectory.mrk.json"}
-    r = run_cli(*[subst.get(a, a) for a in args], cwd=tmp_path)
+             "{traj}": PHANTOMS / "case7.trajectory.mrk.json", "{zero}": tmp_path / "zero.nrrd",
+             "{cases}": tmp_path / "cases", "{busy}": str(busy.getsockname()[1])}
+    try:
+        r = run_cli(*[subst.get(a, a) for a in args], cwd=tmp_path)
+    finally:
+        busy.close()
     assert r.returncode == 2
     lines = r.stderr.strip().splitlines()
     assert len(lines) == 1 and fragment in lines[0] and "Traceback" not in r.stderr

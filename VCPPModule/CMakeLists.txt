@@ -34,6 +34,7 @@ set(VCPP_LOGIC_SCRIPTS
   vcpp/defaults.py
   vcpp/errors.py
   vcpp/jit.py
+  vcpp/margins.py
   vcpp/link/__init__.py
   vcpp/link/controller.py
   vcpp/link/execution.py
@@ -72,6 +73,7 @@ set(VCPP_LOGIC_SCRIPTS
   vcpp/volume/margin.py
   vcpp/volume/markups.py
   vcpp/volume/phantoms.py
+  vcpp/volume/realistic.py
   vcpp/workflows.py
   )
 

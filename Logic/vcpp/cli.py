@@ -136,6 +136,13 @@ def cmd_info(args) -> int:
         "component_volumes_after_margin_ml": mr.component_volumes_ml,
         "warnings": lv.warnings + mr.warnings,
     }
+    from .planning.metrics import outcome, within_radius
+
+    # without a trajectory: what suction at every voxel inside the margin would clear (the upper bound)
+    best = within_radius(g, mr.grid.ijk_to_ras_points(mr.grid.indices()), args.aspiration_radius) if mr.grid.voxels \
+        else np.zeros(g.shape, bool)
+    info.update(outcome(g.volume_ml, float(best.sum() * g.voxel_volume_mm3 / 1000), mr.volume_after_ml),
+                outcome_basis=f"every voxel inside the margin, {args.aspiration_radius:g} mm suction (no trajectory)")
     traj = _trajectory(args, required=False)
     if traj is not None:
         from .plan.document import PlanRequest
@@ -147,6 +154,12 @@ def cmd_info(args) -> int:
                           avoid_files=args.avoid_file, clearance_mm=args.clearance)
         prep = prepare(req, hematoma=lv)
         ws, reach = prep.workspace, prep.reach
+        tips = reach.tips_ras[reach.reachable]
+        cleared = within_radius(g, tips, args.aspiration_radius) if len(tips) else np.zeros(g.shape, bool)
+        info.update(outcome(g.volume_ml, float(cleared.sum() * g.voxel_volume_mm3 / 1000), mr.volume_after_ml),
+                    outcome_basis=f"the voxels reachable from the trajectory, {args.aspiration_radius:g} mm suction")
+        info["warnings"] = info["warnings"] + list(ws.axis_warnings)
+        info["axis_notes"] = list(ws.axis_notes)
         info.update(
             reachable_fraction=reach.fraction,
             reachable_voxels=reach.reachable_voxels,
@@ -168,6 +181,10 @@ def cmd_info(args) -> int:
     b = g.bounds_ras()
     print(f"bounds RAS       {np.round(b[0], 1).tolist()} .. {np.round(b[1], 1).tolist()}")
     print("IJK->RAS         " + "\n                 ".join(" ".join(f"{v:9.4f}" for v in row) for row in g.ijk_to_ras))
+    print(f"predicted        removal {info['removed_ml']:.2f} ml ({100 * info['removed_fraction']:.0f} %), residual "
+          f"{info['residual_ml']:.2f} ml, {info['margin_loss_ml']:.2f} ml inside the margin band; "
+          f"residual <= 15 ml: {'yes' if info['meets_residual_15ml'] else 'no'}, >= 70 % reduction: "
+          f"{'yes' if info['meets_reduction_70pct'] else 'no'} ({info['outcome_basis']})")
     if traj is not None:
         print(f"reachable        {info['reachable_voxels']} voxels = {100 * info['reachable_fraction']:.1f} % of the hematoma")
         for k, v in info["unreachable"].items():
@@ -179,6 +196,14 @@ def cmd_info(args) -> int:
 def cmd_phantom(args) -> int:
     from .volume.phantoms import make_phantom, write_phantom
 
+    if args.realistic:
+        from .volume.realistic import make_realistic_phantom
+
+        ph = make_realistic_phantom(args.kind, args.seed)
+        seg, traj = write_phantom(ph, args.out, args.name)
+        print(f"wrote {seg} (a realistic {args.kind} hematoma of {ph.volume_ml:.2f} ml, seed {args.seed}: thick tilted "
+              f"slices, partial volume, {len(ph.grid.components())} piece(s)) and {traj} (along its long axis)")
+        return 0
     ph = make_phantom(args.volume, args.seed)
     seg, traj = write_phantom(ph, args.out, args.name)
     print(f"wrote {seg} ({ph.volume_ml:.2f} ml, seed {args.seed}) and {traj}")
@@ -430,6 +455,32 @@ def cmd_tubes(args) -> int:
     return 0
 
 
+# -------------------------------------------------------------- margins ---
+def cmd_margins(args) -> int:
+    from .margins import margin_tradeoff, write_margins
+    from .plan.document import PlanRequest
+
+    try:
+        margins = [float(v) for v in args.margins.split(",") if v.strip()]
+    except ValueError:
+        raise VCPPError(f"--margins must be numbers of mm separated by commas, got {args.margins!r}") from None
+    entry, target = _trajectory(args)
+    req = PlanRequest(args.input, entry, target, robot=_robot(args), segment=args.segment, label=args.label,
+                      component=args.component, voxel_size=args.voxel_size, margin_method=args.margin_method,
+                      body=args.body, standoff=args.standoff, avoid=args.avoid, avoid_files=args.avoid_file,
+                      clearance_mm=args.clearance, aspiration_radius_mm=args.aspiration_radius)
+    rows = margin_tradeoff(req, margins)
+    print(f"{'margin mm':>9} {'reachable':>10} {'removed ml':>11} {'removed':>8} {'residual ml':>12} "
+          f"{'in band ml':>11}  <=15 ml  >=70 %")
+    for r in rows:
+        print(f"{r['margin_mm']:9.1f} {r['reachable_voxels']:10d} {r['removed_ml']:11.2f} {100 * r['removed_fraction']:7.1f}% "
+              f"{r['residual_ml']:12.2f} {r['margin_loss_ml']:11.2f}  {'yes' if r['meets_residual_15ml'] else 'no':>7}"
+              f"  {'yes' if r['meets_reduction_70pct'] else 'no':>6}" + ("" if r["status"] == "ok" else f"  ({r['status']})"))
+    files = write_margins(rows, args.out, f"{Path(args.input).name}: what each millimetre of margin costs")
+    print(f"wrote {', '.join(str(f) for f in files.values())}")
+    return 0
+
+
 # ----------------------------------------------------------- trajectory ---
 def cmd_trajectory(args) -> int:
     from dataclasses import replace
@@ -581,11 +632,17 @@ def build_parser() -> argparse.ArgumentParser:
     p = command("info", "volume, grid, margin and reachability of a hematoma")
     _add_input(p)
     _add_robot(p)
+    p.add_argument("--aspiration-radius", type=float, default=defaults.ASPIRATION_RADIUS_MM,
+                   help="radius (mm) the suction clears, for the predicted removal")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=cmd_info)
 
     p = command("phantom", "write a seeded synthetic hematoma (.seg.nrrd) and its trajectory")
-    p.add_argument("--volume", type=float, default=30.0, help="volume in ml")
+    p.add_argument("--volume", type=float, default=30.0, help="volume in ml (the smooth phantoms)")
+    p.add_argument("--realistic", action="store_true", help="a realistic hematoma as clinical CT segmentations "
+                   "look: thick tilted slices, jagged walls, specks and satellites")
+    p.add_argument("--kind", default="lobar", choices=["lobar", "deep", "thalamic", "crescent", "flat"],
+                   help="shape of the realistic hematoma")
     p.add_argument("--seed", type=int, default=1, help="random seed")
     p.add_argument("--name", default="phantom", help="file name stem")
     p.add_argument("--out", required=True, help="output folder")
@@ -660,6 +717,15 @@ def build_parser() -> argparse.ArgumentParser:
     _add_robot(p)
     p.add_argument("--radii", default="17,19,21,23,paper-physical", help="tubes: radii in mm, names, or FROM:TO:STEP")
     p.set_defaults(func=cmd_tubes)
+
+    p = command("margins", "predicted removal and residual for each safety margin (what each millimetre costs)")
+    _add_input(p)
+    _add_robot(p)
+    p.add_argument("--margins", default="1,2,3,4,5", help="margins to compare, mm, comma-separated")
+    p.add_argument("--aspiration-radius", type=float, default=defaults.ASPIRATION_RADIUS_MM,
+                   help="radius (mm) the suction clears around the tip")
+    p.add_argument("--out", required=True, help="output folder")
+    p.set_defaults(func=cmd_margins)
 
     p = command("trajectory", "rank candidate trajectories and tubes by the residual they leave; plan the best")
     _add_input(p)

@@ -211,6 +211,17 @@ def run_study(cases: list[Path], out: str | os.PathLike, entries: int = 10, tube
     """Run (or resume) a study; returns every row. ``scheduler`` is a Dask scheduler address;
     otherwise local processes (``workers``, default all cores). ``limit`` stops after that many
     new runs (for tests of the resume)."""
+    # refuse bad parameters before the folder exists: a half-made study folder blocks the next run
+    if int(entries) < 1:
+        raise VCPPError(f"--entries must be at least 1, got {entries}")
+    if not list(tubes):
+        raise VCPPError("name at least one tube with --radii")
+    if not list(planners):
+        raise VCPPError("name at least one planner with --planners")
+    if not (np.isfinite(margin_mm) and margin_mm >= 0):
+        raise VCPPError(f"--margin must be a non-negative number of mm, got {margin_mm}")
+    if not (np.isfinite(voxel_size) and voxel_size > 0):
+        raise VCPPError(f"--voxel-size must be a positive number of mm, got {voxel_size}")
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     runs_csv = out / "runs.csv"

@@ -27,6 +27,7 @@ import numpy as np
 
 from .igtl import NDArrayMessage, QueryMessage, StringMessage, TransformMessage, encode
 from .. import defaults
+from ..errors import VCPPError
 from ..robot.kinematics import Robot, robot_by_name
 from .protocol import (PHASES, STATUS_CONFIG_ERROR, STATUS_NOT_READY, STATUS_OK, Connection, ConnectionLost,
                              ack, index_of, joints_message, status)
@@ -51,10 +52,15 @@ class SimulatedController:
         self.robot = robot or robot_by_name(defaults.TUBE)
         self.time_scale = float(time_scale)
         self.faults = faults or Faults()
-        self.log_file = open(log_path, "a", encoding="utf-8") if log_path else None
         self.server = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
         self.server.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-        self.server.bind((host, port))
+        try:
+            self.server.bind((host, port))
+        except OSError as exc:
+            self.server.close()
+            raise VCPPError(f"cannot listen on {host}:{port} ({exc.strerror or exc}): another program (a controller "
+                            "already running?) uses that port; stop it or give another --port") from None
+        self.log_file = open(log_path, "a", encoding="utf-8") if log_path else None
         self.server.listen(4)
         self.port = self.server.getsockname()[1]
         self._stop = threading.Event()

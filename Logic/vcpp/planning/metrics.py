@@ -81,6 +81,27 @@ def swept_by_plan(ws: Workspace, q: np.ndarray, radius_mm: float) -> np.ndarray:
     return swept_mask(ws, transform_points(ws.robot_to_ras, pts), radius_mm)
 
 
+def residual_pieces_ml(hematoma, removed: np.ndarray, n: int = 3) -> list[float]:
+    """The ``n`` largest connected pieces (ml) of what is left of the hematoma after ``removed``."""
+    left = hematoma.mask & ~removed
+    if not left.any():
+        return []
+    lab, k = ndimage.label(left, structure=np.ones((3, 3, 3), bool))
+    sizes = np.sort(np.bincount(lab.ravel())[1:])[::-1][:n]
+    return [float(v * hematoma.voxel_volume_mm3 / 1000) for v in sizes]
+
+
+def outcome(hematoma_ml: float, removed_ml: float, shrunk_ml: float) -> dict:
+    """The outcome measures of a predicted removal: removed and residual volume, the volume lost to
+    the margin, and the two thresholds of the trials (MISTIE III: residual <= 15 ml; its
+    surgical-performance analysis: >= 70 % reduction)."""
+    frac = removed_ml / hematoma_ml if hematoma_ml else 0.0
+    residual = hematoma_ml - removed_ml
+    return {"hematoma_ml": hematoma_ml, "removed_ml": removed_ml, "removed_fraction": frac, "residual_ml": residual,
+            "margin_loss_ml": hematoma_ml - shrunk_ml, "meets_residual_15ml": bool(residual <= RESIDUAL_TARGET_ML),
+            "meets_reduction_70pct": bool(frac >= defaults.REDUCTION_TARGET)}
+
+
 def sweep_split(ws: Workspace, q: np.ndarray, radius_mm: float) -> tuple[np.ndarray, np.ndarray, float]:
     """What the tip path of ``q`` sweeps: all of it, the part swept while the tip keeps the safety
     margin (its nearest voxel in the margin-shrunk volume), and the share of the path's samples
@@ -168,6 +189,7 @@ def compute_metrics(ws: Workspace, reach: Reachability, plan: Plan, aspiration_r
         "margin_loss_ml": ws.hematoma.volume_ml - ws.tips.volume_ml,
         "meets_residual_15ml": bool(residual <= RESIDUAL_TARGET_ML),
         "meets_reduction_70pct": bool(removed_fraction >= defaults.REDUCTION_TARGET),
+        "largest_residual_pieces_ml": residual_pieces_ml(ws.hematoma, swept),
         "residual_target_ml": RESIDUAL_TARGET_ML,
         "residual_within_target": bool(residual <= RESIDUAL_TARGET_ML),
         "hematoma_ml": ws.hematoma.volume_ml,

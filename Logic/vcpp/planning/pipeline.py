@@ -88,7 +88,8 @@ def plan_prepared(request: PlanRequest, prep: Prepared, params: PlannerParams | 
     t2 = time.perf_counter()
     timing = dict(prep.timing, tour_s=t1 - t0, metrics_s=t2 - t1)
     metrics["planning_time_s"] = sum(timing.values())
-    warnings = list(prep.loaded.warnings) + list(prep.margin.warnings)
+    warnings = list(prep.loaded.warnings) + list(prep.margin.warnings) + list(prep.workspace.axis_warnings)
+    p.notes[:0] = list(prep.workspace.axis_notes) + list(prep.workspace.axis_warnings)
     req = request if params is request.params else _with_params(request, params)
     return PlanResult(req, prep, p, metrics, timing, warnings)
 

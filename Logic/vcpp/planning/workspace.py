@@ -83,6 +83,8 @@ class Workspace:
     robot_to_ras: np.ndarray = field(init=False)
     z_in: float = field(init=False)
     z_out: float = field(init=False)
+    axis_notes: list = field(init=False, default_factory=list)
+    axis_warnings: list = field(init=False, default_factory=list)
     _robot_to_body_ijk: np.ndarray = field(init=False, repr=False)
     _obstacle_masks: list[np.ndarray] = field(init=False, repr=False)
     allowed: np.ndarray = field(init=False, repr=False)
@@ -100,6 +102,9 @@ class Workspace:
         for m in self._obstacle_masks:
             self.allowed &= ~m
         self.z_in, self.z_out = self._axis_interval()
+        if self.hematoma.contains_ras(self.frame.entry_ras[None])[0]:
+            self.axis_warnings.append("the entry point lies inside the hematoma: put it on the skull, where the tube "
+                                      "enters the head")
 
     # ------------------------------------------------------------- regions --
     def _lookup(self, mask: np.ndarray, pts_robot: np.ndarray) -> np.ndarray:
@@ -113,13 +118,39 @@ class Workspace:
         return out
 
     def _axis_interval(self) -> tuple[float, float]:
-        """Where the entry axis first enters the allowed volume, and where it next leaves it (robot z, mm)."""
+        """Where the straight tubes enter the allowed volume along the axis, and where they leave it
+        (robot z, mm): the run of the axis inside the allowed volume that holds the target; when
+        the target lies outside every run, the longest run. Runs before it (a corner of a jagged
+        wall the axis grazes) are passed through like tissue and said in ``axis_notes``."""
         z = np.arange(0.0, self.robot.Ls2 + self.robot.r * 2 + self.step, self.step / 2)
         pts = np.stack([np.zeros_like(z), np.zeros_like(z), z], axis=-1)
         allowed = self._lookup(self.allowed, pts)
+        self.axis_notes = []
+        self.axis_warnings = []
         if not allowed.any():
             return float("nan"), float("nan")
-        first = int(np.argmax(allowed))
+        edges = np.diff(np.concatenate([[0], allowed.astype(np.int8), [0]]))
+        starts, ends = np.nonzero(edges == 1)[0], np.nonzero(edges == -1)[0] - 1  # inclusive sample ranges
+        tz = self.frame.target_z
+        hold = [k for k in range(len(starts)) if tz is not None and z[starts[k]] - self.step <= tz <= z[ends[k]] + self.step]
+        if hold:
+            k = hold[0]
+        else:
+            k = int(np.argmax(z[ends] - z[starts]))
+            if tz is not None:
+                self.axis_warnings.append(
+                    f"the target lies outside the hematoma ({tz:.1f} mm along the trajectory; the axis is inside it "
+                    f"from {z[starts[k]]:.1f} to {z[ends[k]]:.1f} mm): aim the target inside the hematoma")
+        first, last = int(starts[k]), int(ends[k])
+        for j in range(k):
+            self.axis_notes.append(
+                f"the axis grazes the hematoma for {z[ends[j]] - z[starts[j]] + self.step / 2:.1f} mm at "
+                f"{z[starts[j]]:.1f} mm before entering it at {z[first]:.1f} mm: the outer tube passes that "
+                "sliver like tissue")
+        if z[last] - z[first] < 2.0:
+            self.axis_warnings.append(
+                f"the trajectory only grazes the hematoma ({z[last] - z[first] + self.step / 2:.1f} mm of its axis "
+                "inside): aim it through the hematoma's body")
         # obstacles on the straight path through tissue (before the hematoma) refuse the trajectory
         if self.obstacles:
             before = (z >= self.frame.standoff) & (z <= z[first])
@@ -129,8 +160,6 @@ class Workspace:
                     raise VCPPError(
                         f"the trajectory's straight part crosses '{ob.name}' (within its {ob.clearance:g} mm "
                         "clearance) before reaching the hematoma: choose another entry point or target")
-        after = np.nonzero(~allowed[first:])[0]
-        last = first + (int(after[0]) - 1 if len(after) else len(z) - 1 - first)
         return float(z[first]), float(z[last])
 
     @property

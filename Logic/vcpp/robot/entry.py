@@ -33,11 +33,20 @@ def _point(p, what: str) -> np.ndarray:
 
 @dataclass(frozen=True)
 class EntryFrame:
-    """Robot frame placement: entry point (RAS mm), unit direction, front-plate stand-off (mm)."""
+    """Robot frame placement: entry point (RAS mm), unit direction, front-plate stand-off (mm),
+    and the target the user aimed at (RAS mm; ``None`` when only a direction was given)."""
 
     entry_ras: np.ndarray
     direction: np.ndarray
     standoff: float = 0.0
+    target_ras: np.ndarray | None = None
+
+    @property
+    def target_z(self) -> float | None:
+        """The target's depth along the axis in the robot frame (mm from the front plate)."""
+        if self.target_ras is None:
+            return None
+        return float(self.standoff + (self.target_ras - self.entry_ras) @ self.direction)
 
     @classmethod
     def from_points(cls, entry_ras, target_ras, standoff: float = 0.0) -> "EntryFrame":
@@ -47,7 +56,8 @@ class EntryFrame:
         n = np.linalg.norm(v)
         if n < 1e-6:
             raise VCPPError("entry and target points coincide: give a target point along the trajectory")
-        return cls.from_direction(e, v / n, standoff)
+        f = cls.from_direction(e, v / n, standoff)
+        return cls(f.entry_ras, f.direction, f.standoff, t)
 
     @classmethod
     def from_direction(cls, entry_ras, direction, standoff: float = 0.0) -> "EntryFrame":
@@ -73,7 +83,8 @@ class EntryFrame:
         return m
 
     def to_dict(self) -> dict:
-        return {"entry_ras": self.entry_ras.tolist(), "direction": self.direction.tolist(), "standoff": self.standoff}
+        return {"entry_ras": self.entry_ras.tolist(), "direction": self.direction.tolist(), "standoff": self.standoff,
+                "target_ras": None if self.target_ras is None else self.target_ras.tolist()}
 
 
 def transform_points(m: np.ndarray, pts: np.ndarray) -> np.ndarray:

@@ -338,13 +338,27 @@ def select_component(grid: VoxelGrid, component: str | int = "largest") -> tuple
             raise VCPPError(f"component must be 'largest', 'all' or a piece number, got {component!r}") from None
         if not 1 <= rank <= len(pieces):
             raise VCPPError(f"component {rank} does not exist: the mask has {len(pieces)} pieces ({_fmt_vols(vols)} ml)")
-    dropped = [f"#{k + 1} {v:.2f} ml" for k, v in enumerate(vols) if k != rank - 1]
+    others = [(k, v) for k, v in enumerate(vols) if k != rank - 1]
     warnings.append(
         f"the mask has {len(pieces)} disconnected pieces; keeping #{rank} ({vols[rank - 1]:.2f} ml), "
-        f"leaving out {', '.join(dropped)} (choose with --component N or --component all)"
+        f"leaving out {describe_pieces(others)} (choose with --component N or --component all)"
     )
     return grid.with_mask(pieces[rank - 1]), warnings
 
 
+#: Pieces below this volume (ml) are counted, not listed, in messages: clinical segmentations have many.
+SPECK_ML = 0.05
+
+
+def describe_pieces(pieces: list[tuple[int, float]]) -> str:
+    """``[(index, ml)]`` as text: pieces of at least SPECK_ML listed by number, the specks counted."""
+    big = [f"#{k + 1} {v:.2f} ml" for k, v in pieces if v >= SPECK_ML]
+    specks = [v for _, v in pieces if v < SPECK_ML]
+    if specks:
+        big.append(f"{len(specks)} speck{'s' if len(specks) > 1 else ''} under {SPECK_ML:g} ml "
+                   f"({sum(specks):.3f} ml in all)")
+    return ", ".join(big)
+
+
 def _fmt_vols(vols: list[float]) -> str:
-    return ", ".join(f"{v:.2f}" for v in vols)
+    return describe_pieces(list(enumerate(vols)))

@@ -62,6 +62,8 @@ class Segmentation:
             raise VCPPError(f"no segment has label {label}; the file has: {listing}")
         if len(self.segments) == 1:
             return self.segments[0]
+        if not self.segments:
+            raise VCPPError("the labelmap is empty: no voxel is labelled (all zero); segment the hematoma first")
         raise VCPPError(f"the file holds {len(self.segments)} segments, choose one with --segment NAME: {listing}")
 
     def mask(self, info: SegmentInfo) -> np.ndarray:

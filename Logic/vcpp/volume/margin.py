@@ -20,7 +20,7 @@ import numpy as np
 from scipy import ndimage
 
 from ..errors import NothingLeftError, VCPPError
-from .grid import VoxelGrid
+from .grid import VoxelGrid, describe_pieces
 
 MARGIN_METHODS = ("distance", "centroid")
 
@@ -93,6 +93,6 @@ def apply_margin(grid: VoxelGrid, margin_mm: float = 5.0, method: str = "distanc
     if len(vols) > 1:
         warnings.append(
             f"the {margin_mm:g} mm margin splits the hematoma into {len(vols)} pieces "
-            f"({', '.join(f'{v:.2f}' for v in vols)} ml): the tube cannot pass between them inside the margin"
+            f"({describe_pieces(list(enumerate(vols)))}): the tube cannot pass between them inside the margin"
         )
     return MarginResult(out, float(margin_mm), method, grid.volume_ml, out.volume_ml, vols, warnings)
