@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import os
+
 import socket
 import struct
 import time
@@ -17,9 +19,11 @@ from vcpp.link.igtl import (HEADER_SIZE, CommandMessage, MessageReader, NDArrayM
                        TransformMessage, crc64, decode_all, encode)
 from vcpp.link.protocol import Connection
 
-VECTORS = Path(__file__).resolve().parents[2] / "shared" / "igtl-vectors"
-if not VECTORS.exists():
-    VECTORS = Path(__file__).resolve().parents[1].parent / "shared" / "igtl-vectors"
+# the byte streams the OpenIGTLink C++ library wrote: beside the checkout (../shared), where
+# VCPP_IGTL_VECTORS says, or in the workplace's shared folder
+_CANDIDATES = [Path(os.environ["VCPP_IGTL_VECTORS"])] if os.environ.get("VCPP_IGTL_VECTORS") else []
+_CANDIDATES += [Path(__file__).resolve().parents[2] / "shared" / "igtl-vectors", Path("/work/shared/igtl-vectors")]
+VECTORS = next((p for p in _CANDIDATES if p.exists()), _CANDIDATES[0])
 
 
 def vector(name: str) -> bytes:

@@ -145,9 +145,16 @@ def test_replan_from_mid_plan_covers_only_the_residual_and_starts_there(procedur
     vis = p.visit_mask
     assert vis.sum() > 0
     tips = p.tip_ras[vis]
-    assert residual.contains_ras(tips).mean() > 0.98  # the oblique rescan moves the boundary by < 1 voxel
-    removed = pre.grid.with_mask(pre.grid.mask & ~post.mask)
-    assert removed.contains_ras(tips).mean() < 0.02
+    # the targets now reach the residual's wall on the cavity side (the margin is kept from brain,
+    # not from the cavity), where the oblique rescan moves the boundary by up to a voxel
+    assert residual.contains_ras(tips).mean() > 0.95
+    from scipy import ndimage
+
+    near = residual.with_mask(ndimage.binary_dilation(residual.mask, structure=np.ones((3, 3, 3), bool)))
+    assert near.contains_ras(tips).mean() > 0.995
+    # none reach into the evacuated cavity beyond the voxel the rescan may move the boundary by
+    far = pre.grid.mask & ~post.mask & ~ndimage.binary_dilation(post.mask, structure=np.ones((3, 3, 3), bool))
+    assert pre.grid.with_mask(far).contains_ras(tips).mean() < 0.01
     ws = rr.result.prepared.workspace
     assert ws.motions_valid(p.q[1:-1], p.q[2:]).all()
     assert rr.changes["residual_ml"] == pytest.approx(residual.volume_ml, rel=0.03)

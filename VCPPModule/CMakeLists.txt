@@ -60,6 +60,7 @@ set(VCPP_LOGIC_SCRIPTS
   vcpp/postop/__init__.py
   vcpp/postop/aspiration.py
   vcpp/postop/comparison.py
+  vcpp/postop/procedure.py
   vcpp/postop/replan.py
   vcpp/robot/__init__.py
   vcpp/robot/checks.py

@@ -455,6 +455,26 @@ def cmd_tubes(args) -> int:
     return 0
 
 
+# ------------------------------------------------------------ procedure ---
+def cmd_procedure(args) -> int:
+    from .postop.procedure import run_procedure
+
+    planners = _planners(args.planner)
+    req = _request(args, planners[0])
+    proc = run_procedure(req, args.out, args.rounds, args.stop_ml, args.shift, args.min_removed, args.moved_scanner,
+                         args.seed, progress=lambda s: print(s, file=sys.stderr, flush=True))
+    print(f"{'round':>5} {'planner':<11}{'waypoints':>10}{'executed':>9}{'removed ml':>11}{'residual ml':>12}"
+          f"{'on new CT':>10}{'reachable ml':>13}{'model min':>10}")
+    print(f"{0:>5} {'':<11}{'':>10}{'':>9}{'':>11}{proc.hematoma_ml:12.2f}")
+    for r in proc.rounds:
+        print(f"{r.round:>5} {r.planner:<11}{r.waypoints:10d}{r.executed:9d}{r.removed_ml:11.2f}{r.residual_ml:12.2f}"
+              f"{r.measured_residual_ml:10.2f}{r.reachable_residual_ml:13.2f}{r.duration_min:10.1f}")
+    print(f"stopped: {proc.stop_reason}")
+    print(f"wrote {Path(args.out) / 'rounds.csv'}, {Path(args.out) / 'procedure.json'}, {Path(args.out) / 'residual.png'} "
+          "and round*/ (plan, journal, post-op scan, comparison)")
+    return 0
+
+
 # -------------------------------------------------------------- margins ---
 def cmd_margins(args) -> int:
     from .margins import margin_tradeoff, write_margins
@@ -717,6 +737,20 @@ def build_parser() -> argparse.ArgumentParser:
     _add_robot(p)
     p.add_argument("--radii", default="17,19,21,23,paper-physical", help="tubes: radii in mm, names, or FROM:TO:STEP")
     p.set_defaults(func=cmd_tubes)
+
+    p = command("procedure", "the simulated intraoperative loop: plan, execute, aspirate, new CT, compare, re-plan")
+    _add_input(p)
+    _add_robot(p)
+    p.add_argument("--planner", default="aspiration", help=f"planner of every round. {_planner_help()}")
+    p.add_argument("--rounds", type=int, default=4, help="rounds at most")
+    p.add_argument("--stop-ml", type=float, default=defaults.RESIDUAL_TARGET_ML, help="stop when the residual is at most this (ml)")
+    p.add_argument("--min-removed", type=float, default=0.5, help="stop when a round removes less than this (ml)")
+    p.add_argument("--shift", type=float, default=0.0, help="brain-shift model: the share of the cavity that closes "
+                   "after each round (0-0.9; a model to exercise the loop, not a prediction)")
+    p.add_argument("--moved-scanner", action="store_true", help="write each new CT in a scanner frame of its own, "
+                   "with the registration (post_to_pre.txt) the comparison and re-plan use")
+    _add_planner(p)
+    p.set_defaults(func=cmd_procedure)
 
     p = command("margins", "predicted removal and residual for each safety margin (what each millimetre costs)")
     _add_input(p)

@@ -58,17 +58,37 @@ def load_obstacles(request: PlanRequest) -> list[Obstacle]:
     return out
 
 
-def prepare(request: PlanRequest, hematoma: LoadedVolume | None = None, body_grid: VoxelGrid | None = None) -> Prepared:
+def margin_from_region(hematoma: VoxelGrid, not_brain: VoxelGrid, margin_mm: float, method: str) -> MarginResult:
+    """Tip targets: the hematoma's voxels at least ``margin_mm`` inside ``not_brain`` (the region that
+    is not brain tissue, on the same grid), so the margin is kept from brain, not from a cavity."""
+    shrunk = apply_margin(not_brain, margin_mm, method)
+    grid = hematoma.with_mask(hematoma.mask & shrunk.grid.mask)
+    if grid.voxels == 0:
+        from ..errors import NothingLeftError
+
+        raise NothingLeftError(f"no voxel of the {hematoma.volume_ml:.2f} ml residual lies {margin_mm:g} mm from brain "
+                               "tissue: nothing is left inside the margin")
+    return MarginResult(grid, float(margin_mm), method, hematoma.volume_ml, grid.volume_ml,
+                        grid.component_volumes_ml(), list(shrunk.warnings))
+
+
+def prepare(request: PlanRequest, hematoma: LoadedVolume | None = None, body_grid: VoxelGrid | None = None,
+            obstacles: list[Obstacle] | None = None, not_brain: VoxelGrid | None = None) -> Prepared:
     """Read (unless ``hematoma`` is given), resample, apply the margin, and compute reachability.
 
     ``body_grid`` overrides the volume the tube body must stay in (re-planning passes the
-    original hematoma together with the residual)."""
+    original hematoma together with the residual); ``obstacles`` replace the request's structures
+    to avoid (re-planning passes the original plan's); ``not_brain`` (same grid) is the region the
+    margin is measured from, when it is more than the hematoma (the residual with the cavity)."""
     t0 = time.perf_counter()
     loaded = hematoma or load_hematoma(request.input, request.segment, request.label, request.voxel_size,
                                        request.component)
-    obstacles = load_obstacles(request)
+    obstacles = load_obstacles(request) if obstacles is None else list(obstacles)
     t1 = time.perf_counter()
-    margin = apply_margin(loaded.grid, request.margin_mm, request.margin_method)
+    if not_brain is None:
+        margin = apply_margin(loaded.grid, request.margin_mm, request.margin_method)
+    else:
+        margin = margin_from_region(loaded.grid, not_brain, request.margin_mm, request.margin_method)
     t2 = time.perf_counter()
     frame = EntryFrame.from_points(request.entry_ras, request.target_ras, request.standoff)
     ws = build_workspace(loaded.grid, margin, request.robot, frame, request.body, obstacles, body_grid=body_grid)

@@ -26,7 +26,7 @@ from ..errors import NothingLeftError, VCPPError
 from ..plan.document import PlanDocument
 from ..plan.journal import read_journal
 from ..volume.grid import VoxelGrid, covering_grid, embed
-from ..planning.pipeline import PlanRequest, PlanResult, plan_prepared, prepare
+from ..planning.pipeline import PlanRequest, PlanResult, load_obstacles, plan_prepared, prepare
 from ..robot.kinematics import TUBES, robot_by_name
 from ..volume.io import LoadedVolume, Structure, load_hematoma, read_structure, structure_bounds_ras, structure_onto
 
@@ -84,14 +84,16 @@ def residual_on_plan_lattice(plan: PlanDocument, post: str | os.PathLike | Struc
 
 
 def tube_survey(request: PlanRequest, residual: LoadedVolume, tubes: list[str] | None = None,
-                body_grid: VoxelGrid | None = None) -> list[dict]:
+                body_grid: VoxelGrid | None = None, obstacles: list | None = None,
+                not_brain: VoxelGrid | None = None) -> list[dict]:
     """Reachable share of the residual for each tube of the set (no tour: reachability only)."""
     from dataclasses import replace
 
     out = []
     for name in tubes or list(TUBES):
         try:
-            prep = prepare(replace(request, robot=robot_by_name(name)), hematoma=residual, body_grid=body_grid)
+            prep = prepare(replace(request, robot=robot_by_name(name)), hematoma=residual, body_grid=body_grid,
+                           obstacles=obstacles, not_brain=not_brain)
         except VCPPError as exc:
             out.append({"tube": name, "reachable_fraction": 0.0, "reachable_voxels": 0, "note": str(exc)})
             continue
@@ -100,10 +102,25 @@ def tube_survey(request: PlanRequest, residual: LoadedVolume, tubes: list[str] |
     return sorted(out, key=lambda d: -d["reachable_voxels"])
 
 
+def structure_on(grid: VoxelGrid, st: Structure, post_to_pre_ras: np.ndarray | None = None) -> np.ndarray:
+    """A structure (read from a file or in memory) as a mask on ``grid``, through a registration."""
+    t = np.eye(4) if post_to_pre_ras is None else np.asarray(post_to_pre_ras, float)
+    return structure_onto(st.kind, st.data, grid, np.linalg.inv(t))
+
+
 def replan(plan: PlanDocument, post: str | os.PathLike | Structure, current_q: np.ndarray, segment: str | None = None,
            label: int | None = None, post_to_pre_ras: np.ndarray | None = None,
-           body: str = "original+residual") -> ReplanResult:
-    """Plan the residual hematoma from ``current_q`` with the original frame and tube."""
+           body: str = "original+residual", cavity: str | os.PathLike | Structure | None = None,
+           cavity_segment: str | None = None, survey_tubes: bool = True) -> ReplanResult:
+    """Plan the residual hematoma from ``current_q`` with the original frame, tube and obstacles.
+
+    The margin is kept from brain tissue: from the wall of the region that is not brain, the
+    residual together with the evacuated cavity. The cavity is the post-op scan's segment
+    ``cavity_segment`` (or the file / structure ``cavity``) when given: what the new CT shows,
+    brain shift included; otherwise it is derived as the original hematoma minus the residual,
+    which assumes the brain has not moved into the cavity. The plan's notes say which was used.
+    ``survey_tubes``: where the tube reaches less than half of the residual's safe volume, how far
+    each tube of the set would reach (five more reachability runs)."""
     if body not in ("original+residual", "residual"):
         raise VCPPError(f"re-planning body volume must be 'original+residual' or 'residual', got {body!r}")
     robot = plan.robot
@@ -115,8 +132,29 @@ def replan(plan: PlanDocument, post: str | os.PathLike | Structure, current_q: n
     residual, original = residual_on_plan_lattice(plan, post, segment, label, post_to_pre_ras)
     body_grid = None
     notes = []
+    cavity_mask = None
+    if cavity is not None or cavity_segment is not None:
+        if cavity is None:
+            if isinstance(post, Structure):
+                raise VCPPError("give the cavity as a structure too when the post-op scan is given in memory")
+            cavity = post
+        st = cavity if isinstance(cavity, Structure) else read_structure(cavity, cavity_segment)
+        cavity_mask = structure_on(residual.grid, st, post_to_pre_ras) & ~residual.grid.mask
+        notes.append(f"the margin is kept from brain around the residual and the cavity the new scan shows "
+                     f"({cavity_mask.sum() * residual.grid.voxel_volume_mm3 / 1000:.2f} ml)")
+    elif original is not None:
+        cavity_mask = original.mask & ~residual.grid.mask
+        notes.append(f"the margin is kept from brain around the residual and the cavity derived as the original "
+                     f"hematoma minus the residual ({cavity_mask.sum() * residual.grid.voxel_volume_mm3 / 1000:.2f} ml; "
+                     "this assumes the brain has not moved in: give the scan's cavity segment when it has)")
+    else:
+        notes.append("no cavity is known (no cavity segment, the original file is gone): the margin is kept from "
+                     "the residual's own wall")
+    not_brain = None if cavity_mask is None else residual.grid.with_mask(residual.grid.mask | cavity_mask)
     if body == "original+residual":
-        if original is None:
+        if cavity_mask is not None and (cavity is not None or cavity_segment is not None):
+            body_grid = not_brain  # what the new scan shows is not brain: the tube may be there
+        elif original is None:
             notes.append("the original hematoma file is not available: the tube is kept inside the residual")
         else:
             body_grid = residual.grid.with_mask(residual.grid.mask | original.mask)
@@ -124,14 +162,23 @@ def replan(plan: PlanDocument, post: str | os.PathLike | Structure, current_q: n
     if residual.grid.voxels == 0:
         return ReplanResult("nothing-left", "nothing left to plan: the post-operative segmentation is empty", 0.0,
                             start_q=q0.tolist())
-    # the original plan's frame, tube, margin and planner, starting from where the robot is
-    request = replace(plan.inputs("re-planning"), input=str(residual.source.get("file", "")), robot=robot, avoid=[], avoid_files=[])
+    # the original plan's frame, tube, margin, planner and structures to avoid, from where the robot is
+    original_request = plan.inputs("re-planning")
+    obstacles = []
+    if original_request.avoid or original_request.avoid_files:
+        if original_request.avoid and not Path(original_request.input).exists():
+            raise VCPPError(f"the plan avoids {', '.join(original_request.avoid)} of {original_request.input}, which is "
+                            "not there any more: re-planning must keep them; restore the file")
+        obstacles = load_obstacles(original_request)
+    # the re-plan's inputs say what it planned: the post-op scan's segment, every piece of it
+    request = replace(original_request, input=str(residual.source.get("file", "")), segment=segment, label=label,
+                      component="all", robot=robot, avoid=[], avoid_files=[])
     request = request.with_params(start_q=tuple(q0), start_ras=None)
     try:
-        prep = prepare(request, hematoma=residual, body_grid=body_grid)
+        prep = prepare(request, hematoma=residual, body_grid=body_grid, obstacles=obstacles, not_brain=not_brain)
     except NothingLeftError:
-        return ReplanResult("nothing-left", f"nothing left to plan: the {res_ml:.2f} ml residual is thinner than the "
-                                f"{request.margin_mm:g} mm safety margin", res_ml, start_q=q0.tolist())
+        return ReplanResult("nothing-left", f"nothing left to plan: no voxel of the {res_ml:.2f} ml residual lies "
+                                f"{request.margin_mm:g} mm from brain tissue", res_ml, start_q=q0.tolist())
     result = plan_prepared(request, prep)
     m0, m1 = plan.metrics, result.metrics
     changes = {
@@ -152,8 +199,8 @@ def replan(plan: PlanDocument, post: str | os.PathLike | Structure, current_q: n
     result.plan.notes.extend(notes)
     result.warnings.extend(notes)
     shrunk = prep.workspace.tips.voxels
-    if shrunk and prep.reach.reachable_voxels / shrunk < TUBE_SWITCH_BELOW:
-        out.other_tubes = tube_survey(request, residual, body_grid=body_grid)
+    if survey_tubes and shrunk and prep.reach.reachable_voxels / shrunk < TUBE_SWITCH_BELOW:
+        out.other_tubes = tube_survey(request, residual, body_grid=body_grid, obstacles=obstacles, not_brain=not_brain)
         best = out.other_tubes[0]
         out.message += f"; the current tube reaches only {100 * prep.reach.reachable_voxels / shrunk:.0f} % of the residual's safe volume"
         if best["reachable_voxels"] > prep.reach.reachable_voxels:

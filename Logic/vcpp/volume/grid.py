@@ -245,7 +245,8 @@ def sample_onto(image: LabelImage, labels, ijk_to_ras: np.ndarray, shape: tuple[
 
 
 def sample_masks_onto(masks: list[np.ndarray], source_ijk_to_ras: np.ndarray, ijk_to_ras: np.ndarray,
-                      shape: tuple[int, int, int], subsamples: int = 3) -> list[np.ndarray]:
+                      shape: tuple[int, int, int], subsamples: int = 3,
+                      target_to_source_ras: np.ndarray | None = None) -> list[np.ndarray]:
     """Several boolean masks of one source grid resampled onto another grid, in one pass.
 
     The same rule as :func:`sample_onto` (``subsamples``^3 points per target voxel, nearest source
@@ -266,7 +267,8 @@ def sample_masks_onto(masks: list[np.ndarray], source_ijk_to_ras: np.ndarray, ij
     out_flat = [np.zeros(int(np.prod(shape)), bool) for _ in masks]
     if not union.any():
         return [o.reshape(shape) for o in out_flat]
-    m = np.linalg.inv(source_ijk_to_ras) @ np.asarray(ijk_to_ras, float)
+    t = np.eye(4) if target_to_source_ras is None else _check_matrix(target_to_source_ras, "transform")
+    m = np.linalg.inv(source_ijk_to_ras) @ t @ np.asarray(ijk_to_ras, float)
     # how far (in source voxels, per axis) a sample can be from its target voxel's centre
     half = 0.5 * (1 - 1 / subsamples) * np.abs(m[:3, :3]).sum(axis=1)
     reach = int(np.ceil(half.max())) + 1

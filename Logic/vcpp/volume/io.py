@@ -433,7 +433,7 @@ def structure_onto(kind: str, data, grid: VoxelGrid, grid_to_structure_ras: np.n
 
     ``grid_to_structure_ras`` maps the grid's RAS into the structure's RAS (identity by default).
     """
-    from .grid import sample_onto
+    from .grid import sample_masks_onto
 
     if kind == "mesh":
         verts, faces = data
@@ -441,7 +441,9 @@ def structure_onto(kind: str, data, grid: VoxelGrid, grid_to_structure_ras: np.n
             inv = np.linalg.inv(grid_to_structure_ras)
             verts = verts @ inv[:3, :3].T + inv[:3, 3]
         return voxelize_mesh_onto(verts, faces, grid.ijk_to_ras, grid.shape)
-    return sample_onto(data, 1, grid.ijk_to_ras, grid.shape, grid_to_structure_ras)
+    # the sample_onto rule in one masked pass (the same voxels)
+    return sample_masks_onto([data.data == 1], data.ijk_to_ras, grid.ijk_to_ras, grid.shape,
+                             target_to_source_ras=grid_to_structure_ras)[0]
 
 
 # --------------------------------------------------------------- writing ---
