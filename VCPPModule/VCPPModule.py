@@ -109,6 +109,8 @@ class VCPPModuleWidget(ScriptedLoadableModuleWidget, VTKObservationMixin):
         self.ui.segmentationSelector.connect("currentNodeChanged(vtkMRMLNode*)", self.ui.segmentSelector.setCurrentNode)
         self.ui.postSegmentationSelector.connect("currentNodeChanged(vtkMRMLNode*)",
                                                  self.ui.postSegmentSelector.setCurrentNode)
+        self.ui.postSegmentationSelector.connect("currentNodeChanged(vtkMRMLNode*)",
+                                                 self.ui.cavitySegmentSelector.setCurrentNode)
         self.ui.surveyButton.connect("clicked(bool)", self.onSurvey)
         self.ui.suggestButton.connect("clicked(bool)", self.onSuggest)
         self.ui.suggestTable.connect("cellClicked(int,int)", self.onSuggestionClicked)
@@ -118,6 +120,7 @@ class VCPPModuleWidget(ScriptedLoadableModuleWidget, VTKObservationMixin):
         self.ui.stopButton.connect("clicked(bool)", self.onStop)
         self.ui.compareButton.connect("clicked(bool)", self.onCompare)
         self.ui.replanButton.connect("clicked(bool)", self.onReplan)
+        self.ui.newCTButton.connect("clicked(bool)", self.onNewCT)
         self.ui.waypointSlider.connect("valueChanged(int)", self.onWaypoint)
         self.addObserver(slicer.mrmlScene, slicer.mrmlScene.StartCloseEvent, self.onSceneStartClose)
         self.addObserver(slicer.mrmlScene, slicer.mrmlScene.EndCloseEvent, self.onSceneEndClose)
@@ -244,10 +247,25 @@ class VCPPModuleWidget(ScriptedLoadableModuleWidget, VTKObservationMixin):
             self.ui.statusLabel.text = (f"removed {rep['removed_ml']:.1f} ml ({100 * rep['achieved_coverage']:.0f} %), "
                                         f"residual {rep['residual_ml']:.1f} ml")
 
+    def _current_q(self):
+        """The robot's configuration as the link last reported it (None: use the journal)."""
+        return None if self._execution is None or self._execution.current_q is None else list(self._execution.current_q)
+
     def onReplan(self) -> None:
-        rr = self._run("re-plan", lambda: self.logic.replan(self._parameterNode, self.ui.postSegmentSelector.currentSegmentID()))
+        rr = self._run("re-plan", lambda: self.logic.replan(self._parameterNode, self.ui.postSegmentSelector.currentSegmentID(),
+                                                            self.ui.cavitySegmentSelector.currentSegmentID() or None,
+                                                            self._current_q()))
         if rr:
             self.ui.statusLabel.text = rr.message
+
+    def onNewCT(self) -> None:
+        out = self._run("compare and re-plan", lambda: self.logic.newCT(
+            self._parameterNode, self._segment_id(), self.ui.postSegmentSelector.currentSegmentID(),
+            self.ui.cavitySegmentSelector.currentSegmentID() or None, self._current_q()))
+        if out:
+            rep, rr = out
+            self.ui.statusLabel.text = (f"removed {rep['removed_ml']:.1f} ml, residual {rep['residual_ml']:.1f} ml; "
+                                        f"{rr.message}")
 
 
 class VCPPModuleLogic(ScriptedLoadableModuleLogic):
@@ -369,26 +387,40 @@ class VCPPModuleLogic(ScriptedLoadableModuleLogic):
         return current_q_from_journal(journal, doc) if os.path.exists(journal) else doc.q[0].copy()
 
     def compare(self, p, segment_id, post_segment_id):
-        """Pre- vs post-op on the plan's grid, in memory; the comparison's segments go into the scene."""
+        """Pre- vs post-op on the pre-op segment's grid, in memory; the comparison's segments go into the
+        scene. The chosen plan adds the planned coverage when it was made on that grid (a first plan)."""
+        import numpy as np
+
         from VCPPModuleLib import mrml
         from vcpp.postop.comparison import compare
 
         doc = mrml.stored_plan(p.plan)
         pre = self._hematoma(p, segment_id)
-        cmp = compare(pre, mrml.segment_structure(p.postSegmentation, post_segment_id), doc)
+        same = doc.grid_shape == pre.grid.shape and np.allclose(doc.grid_ijk_to_ras, pre.grid.ijk_to_ras, atol=1e-6)
+        cmp = compare(pre, mrml.segment_structure(p.postSegmentation, post_segment_id), doc if same else None)
         mrml.show_comparison(slicer.mrmlScene, cmp)
         return cmp.report()
 
-    def replan(self, p, post_segment_id):
-        """Re-plan the residual from the robot's current configuration; shown as a new plan."""
+    def replan(self, p, post_segment_id, cavity_segment_id=None, current_q=None):
+        """Re-plan the residual from the robot's current configuration (``current_q``, as the link
+        reports it, else the journal's last reached waypoint), the margin kept from brain around the
+        residual and the cavity segment (derived from pre/post when none is given); shown as a new plan."""
         from VCPPModuleLib import mrml
         from vcpp.postop.replan import replan
 
         doc = mrml.stored_plan(p.plan)
-        rr = replan(doc, mrml.segment_structure(p.postSegmentation, post_segment_id), self.currentConfiguration(p))
+        cavity = None if not cavity_segment_id else mrml.segment_structure(p.postSegmentation, cavity_segment_id)
+        q = self.currentConfiguration(p) if current_q is None else current_q
+        rr = replan(doc, mrml.segment_structure(p.postSegmentation, post_segment_id), q, cavity=cavity)
         if rr.status == "planned":
             mrml.show_plan(slicer.mrmlScene, rr.result, prefix="VCPP re-plan")
+            p.plan = slicer.mrmlScene.GetFirstNodeByName(f"VCPP re-plan {rr.result.plan.params.planner} plan")
         return rr
+
+    def newCT(self, p, segment_id, post_segment_id, cavity_segment_id=None, current_q=None):
+        """The intraoperative step after a new CT: compare pre/post, then re-plan the residual."""
+        report = self.compare(p, segment_id, post_segment_id)
+        return report, self.replan(p, post_segment_id, cavity_segment_id, current_q)
 
 
 class VCPPModuleTest(ScriptedLoadableModuleTest):

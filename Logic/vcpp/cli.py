@@ -399,7 +399,8 @@ def cmd_replan(args) -> int:
     else:
         raise VCPPError("where is the robot? give --journal (the execution journal) or --q BETA1,BETA2,ALPHA")
     warm_up()
-    rr = replan(doc, args.post, q, args.segment, args.label, _transform(args), args.body)
+    rr = replan(doc, args.post, q, args.segment, args.label, _transform(args), args.body, cavity=args.cavity,
+                cavity_segment=args.cavity_segment)
     print(rr.message)
     if rr.status != "planned":
         return 0
@@ -716,6 +717,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--label", type=int, help="label value of the post-op labelmap")
     p.add_argument("--body", choices=["original+residual", "residual"], default="original+residual",
                    help="where the tube may be: the original hematoma plus the residual, or the residual only")
+    p.add_argument("--cavity-segment", help="the evacuated cavity as a segment of the post-op file: the margin is kept "
+                   "from brain around the residual and the cavity (default: the cavity derived from pre/post)")
+    p.add_argument("--cavity", help="the cavity as a file of its own (any input format)")
     p.add_argument("--out", required=True, help="output folder")
     p.set_defaults(func=cmd_replan)
 
