@@ -14,69 +14,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from conftest import PHANTOMS
+from conftest import Controller, waypoint_count
 from vcpp import VCPPError
 from vcpp.link.igtl import StringMessage
-from vcpp.volume.markups import read_trajectory
-from vcpp.planning.pipeline import PlanRequest, run_plan
-from vcpp.outputs.files import write_outputs
-from vcpp.robot.kinematics import robot_by_name
 from vcpp.link.execution import PlanExecution
 from vcpp.link.protocol import Connection
-
-
-@pytest.fixture(scope="module")
-def plan_file(tmp_path_factory):
-    """A real plan of the smallest shipped case (about 1 800 waypoints)."""
-    e, t = read_trajectory(PHANTOMS / "case7.trajectory.mrk.json")
-    res = run_plan(PlanRequest(str(PHANTOMS / "case7.seg.nrrd"), tuple(e), tuple(t), robot=robot_by_name("r17")))
-    out = tmp_path_factory.mktemp("plan")
-    return write_outputs(res, out, picture=False)["plan"]
-
-
-class Controller:
-    """The controller as a separate process (``python -m vcpp controller``), on a free port."""
-
-    def __init__(self, tmp: Path, *args: str):
-        self.log = tmp / f"controller-{time.monotonic_ns()}.log"
-        self.proc = subprocess.Popen([sys.executable, "-m", "vcpp", "controller", "--port", "0", "--log", str(self.log),
-                                      *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-        line = self.proc.stdout.readline()
-        assert "listening" in line, line + self.proc.stderr.read()
-        self.port = int(line.split(":")[1].split()[0])
-
-    def events(self, kind: str) -> list[dict]:
-        out = []
-        for line in self.log.read_text().splitlines():
-            ev = json.loads(line)
-            if ev["event"] == kind:
-                out.append(ev)
-        return out
-
-    def close(self) -> None:
-        self.proc.send_signal(signal.SIGINT)
-        try:
-            self.proc.wait(5)
-        except subprocess.TimeoutExpired:
-            self.proc.kill()
-
-
-@pytest.fixture
-def controller(tmp_path):
-    made = []
-
-    def make(*args):
-        c = Controller(tmp_path, *args)
-        made.append(c)
-        return c
-
-    yield make
-    for c in made:
-        c.close()
-
-
-def waypoint_count(plan_file) -> int:
-    return len(json.loads(Path(plan_file).read_text())["waypoints"])
 
 
 def assert_each_once_in_order(ctl: Controller, n: int) -> None:

@@ -573,29 +573,72 @@ def _robot_named(tube: str):
 
 # -------------------------------------------------------------- execute ----
 def cmd_execute(args) -> int:
-    from .link.execution import PlanExecution, format_progress
+    import signal
+
+    from .link.execution import PlanExecution
+    from .progress import ProgressReporter
+
+    bar = ProgressReporter(enabled=not args.quiet, quiet_s=0.0)
 
     def show(ev):
         if ev.kind == "reached":
-            if not args.quiet:
-                print("\r" + format_progress(ev), end="", file=sys.stderr, flush=True)
+            bar.update(ev.reached, ev.total, f"waypoints  coverage {100 * ev.coverage:5.1f} %  left "
+                       + ("--:--" if not np.isfinite(ev.eta_s) else f"{int(ev.eta_s // 60):02d}:{int(ev.eta_s % 60):02d}"))
         elif ev.kind in ("reconnecting", "phase") and not args.quiet:
-            print(f"\r{ev.kind}: {ev.message}" + " " * 20, file=sys.stderr, flush=True)
+            bar.close()
+            print(f"{ev.kind}: {ev.message}", file=sys.stderr, flush=True)
 
     ex = PlanExecution(args.plan, args.host, args.port, journal=args.journal, resume=args.resume, window=args.window,
                        connect_timeout=args.timeout, callback=show, header_version=2 if args.igtl_v2 else 1)
-    ex.start()
+    interrupted = []
+
+    def on_sigint(signum, frame):
+        # Ctrl-C: STOP (or EMERGENCY) goes out from the execution thread, which then waits for the
+        # robot's STATUS and writes the journal; this process waits for that before it exits
+        if not interrupted:
+            print(f"\nvcpp: interrupted: sending {'EMERGENCY' if args.emergency else 'STOP'} to the robot...",
+                  file=sys.stderr, flush=True)
+        interrupted.append(signum)
+        ex.stop(emergency=args.emergency)
+
+    previous = signal.signal(signal.SIGINT, on_sigint)
     try:
+        ex.start()
         while ex.wait(0.2) is None:
             pass
-    except KeyboardInterrupt:
-        ex.stop(emergency=args.emergency)
-        ex.wait()
+    finally:
+        signal.signal(signal.SIGINT, previous)
+    bar.close()
     r = ex.report
-    print(file=sys.stderr)
     print(f"{r.outcome}: {r.reached} of {r.total} waypoints executed (last index {r.last_index}), "
           f"{r.reconnects} reconnection(s){': ' + r.message if r.message else ''}")
-    return 0 if r.outcome == "done" else (130 if r.outcome == "stopped" else 3)
+    if interrupted or r.outcome == "stopped":
+        return 130
+    return 0 if r.outcome == "done" else 3
+
+
+def cmd_clear_emergency(args) -> int:
+    from .link.protocol import STATUS_OK, Connection, command
+    from .link.igtl import StatusMessage
+
+    try:
+        conn = Connection.connect(args.host, args.port, args.timeout)
+    except OSError as exc:
+        raise VCPPError(f"cannot reach the robot controller at {args.host}:{args.port} ({exc})") from None
+    try:
+        conn.send(command(1, "START_UP"))
+        deadline = time.monotonic() + args.timeout
+        while time.monotonic() < deadline:
+            m = conn.recv(0.2)
+            if isinstance(m, StatusMessage) and m.device_name == "START_UP":
+                if m.code != STATUS_OK:
+                    raise VCPPError(f"the controller did not clear the emergency stop: {m.error_name} {m.status_string}")
+                print(f"the emergency stop of the robot at {args.host}:{args.port} is cleared; it is in START_UP. "
+                      "Resume with vcpp execute --resume.")
+                return 0
+        raise VCPPError(f"no answer from the controller at {args.host}:{args.port} within {args.timeout:g} s")
+    finally:
+        conn.close()
 
 
 def cmd_controller(args) -> int:
@@ -792,6 +835,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.add_argument("--igtl-v2", action="store_true", help="send OpenIGTLink header version 2")
     p.set_defaults(func=cmd_execute)
+
+    p = command("clear-emergency", "clear a latched emergency stop (an operator's decision: check the patient and "
+                "the robot first); the robot goes to START_UP")
+    p.add_argument("--host", default=defaults.HOST, help="the controller's address")
+    p.add_argument("--port", type=int, default=defaults.PORT, help="the controller's OpenIGTLink port")
+    p.add_argument("--timeout", type=float, default=defaults.CONNECT_TIMEOUT_S, help="seconds to wait for the answer")
+    p.set_defaults(func=cmd_clear_emergency)
 
     p = command("controller", "run the simulated actuator controller (an OpenIGTLink server)")
     p.add_argument("--host", default=defaults.HOST, help="address to bind")

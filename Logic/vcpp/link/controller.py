@@ -77,6 +77,8 @@ class SimulatedController:
         self._corrupted = False
         self._stalled = False
         self.sequence_broken = False
+        self.tgt: dict[int, np.ndarray] = {}  # tip translation (RAS) of each TGT_<i> received
+        self.robot_checked: bool | None = None  # None: the navigation has not said which robot it plans for
 
     # ------------------------------------------------------------ logging --
     def log(self, **event) -> None:
@@ -177,6 +179,8 @@ class SimulatedController:
             elif msg.device_name == "PLAN_ID":
                 self.plan_id = msg.string
                 self.progress.setdefault(self.plan_id, -1)
+            elif msg.device_name == "ROBOT":
+                self.check_robot(conn, msg.string)
             return
         if isinstance(msg, TransformMessage):
             n = index_of(msg.device_name, "CLB")
@@ -187,12 +191,17 @@ class SimulatedController:
                 return
             i = index_of(msg.device_name, "TGT")
             if i is not None:
+                self.tgt[i] = np.asarray(msg.matrix, float)[:3, 3].copy()
                 self.send(conn, TransformMessage(device_name=f"ACK_{i}", matrix=msg.matrix))
             return
         if isinstance(msg, NDArrayMessage):
             i = index_of(msg.device_name, "JNT")
             if i is not None:
-                self.target(conn, i, np.asarray(msg.array, float).ravel())
+                arr = np.asarray(msg.array)
+                if np.iscomplexobj(arr) or arr.dtype.kind not in "fiu":
+                    self.refuse(conn, i, "BAD_TARGET", f"joint values must be real numbers, got {arr.dtype}")
+                else:
+                    self.target(conn, i, arr.astype(float).ravel())
             return
         if isinstance(msg, QueryMessage) and msg.prefix == "GET":
             if msg.data_type == "STATUS":
@@ -224,6 +233,46 @@ class SimulatedController:
         self.phase = phase
         self.send(conn, status(phase, STATUS_OK))
 
+    #: A target pose (TGT) must be the forward kinematics of its joint values (JNT) within this (mm).
+    TARGET_TOLERANCE_MM = 1.0
+    #: Joint rotations beyond this (rad) are refused whatever the rotation range: no plan needs them.
+    MAX_ALPHA = 4 * np.pi
+
+    def check_robot(self, conn: Connection, text: str) -> None:
+        """The navigation says which robot its plan is for: refuse a plan for other tubes, naming both."""
+        try:
+            theirs = Robot.from_dict(json.loads(text))
+        except (ValueError, TypeError, VCPPError) as exc:
+            self.robot_checked = False
+            self.send(conn, status("ROBOT", STATUS_CONFIG_ERROR, 0, "BAD_ROBOT", f"unreadable robot: {exc}"[:200]))
+            return
+        mine = self.robot
+        same = all(abs(getattr(mine, k) - getattr(theirs, k)) <= 1e-6 for k in ("r", "Ls1", "Ls2", "Lc")) and \
+            mine.alpha_range == theirs.alpha_range
+        self.robot_checked = same
+        if same:
+            self.send(conn, status("ROBOT", STATUS_OK, 0, "", f"robot {mine.name or mine.r}"))
+        else:
+            self.log(event="robot_mismatch", controller=mine.to_dict(), plan=theirs.to_dict())
+            self.send(conn, status("ROBOT", STATUS_CONFIG_ERROR, 0, "ROBOT_MISMATCH",
+                                   f"the robot has tube {mine.name or 'custom'} (r {mine.r:g}, Lc {mine.Lc:.1f} mm); "
+                                   f"the plan is for tube {theirs.name or 'custom'} (r {theirs.r:g}, Lc {theirs.Lc:.1f} mm)"))
+
+    def refuse(self, conn: Connection, i: int, code_name: str, text: str, code: int = STATUS_CONFIG_ERROR) -> None:
+        """Refuse target ``i``; later targets were planned from it, so they are refused too until the
+        navigation enters MOVE_TO_TARGET again (the current move is finished, nothing queued after)."""
+        self.queue.clear()
+        self.sequence_broken = True
+        self.log(event="refused", index=i, reason=text)
+        self.send(conn, status("TARGET", code, i, code_name, text))
+
+    def _expected_index(self) -> int:
+        if self.queue:
+            return self.queue[-1][0] + 1
+        if self.motion is not None:
+            return self.motion[0] + 1
+        return self.progress.get(self.plan_id, -1) + 1
+
     def target(self, conn: Connection, i: int, q: np.ndarray) -> None:
         if self.sequence_broken:
             self.send(conn, status("TARGET", STATUS_NOT_READY, i, "SEQUENCE_BROKEN",
@@ -232,20 +281,36 @@ class SimulatedController:
         if self.emergency or self.phase != "MOVE_TO_TARGET":
             self.send(conn, status("TARGET", STATUS_NOT_READY, i, "NOT_READY", f"phase is {self.phase}"))
             return
-        if q.shape != (3,) or not np.all(np.isfinite(q)):
-            self.send(conn, status("TARGET", STATUS_CONFIG_ERROR, i, "BAD_TARGET", "need 3 finite joint values"))
+        if not self.plan_id:
+            self.refuse(conn, i, "NO_PLAN", "joint targets need the PLAN_ID of their plan first")
             return
+        if self.robot_checked is False:
+            self.refuse(conn, i, "ROBOT_MISMATCH", "the plan is for another robot")
+            return
+        if q.shape != (3,) or not np.all(np.isfinite(q)):
+            self.refuse(conn, i, "BAD_TARGET", "need 3 finite joint values")
+            return
+        if abs(q[2]) > self.MAX_ALPHA:
+            self.refuse(conn, i, "BAD_TARGET", f"rotation {q[2]:.3g} rad is beyond +-4 pi")
+            return
+        expected = self._expected_index()
+        if i != expected:
+            self.refuse(conn, i, "BAD_INDEX", f"target {i} out of order: the next is {expected}")
+            return
+        if i in self.tgt:
+            tip = self.registration[:3, :3] @ self.robot.fk(q) + self.registration[:3, 3]
+            off = float(np.linalg.norm(tip - self.tgt.pop(i)))
+            if off > self.TARGET_TOLERANCE_MM:
+                self.refuse(conn, i, "TARGET_MISMATCH", f"TGT_{i} is {off:.1f} mm from the tip its joints reach "
+                            f"(at most {self.TARGET_TOLERANCE_MM:g} mm)")
+                return
         reason = None
         if not self.robot.within_limits(q):
             reason = ("JOINT_LIMITS", "target outside the joint limits")
         elif i == self.faults.refuse_index:
             reason = ("REFUSED", "target refused")
         if reason is not None:
-            # later targets were planned from this one: drop them too, and finish only the current move
-            self.queue.clear()
-            self.sequence_broken = True
-            self.log(event="refused", index=i, reason=reason[1])
-            self.send(conn, status("TARGET", STATUS_CONFIG_ERROR, i, *reason))
+            self.refuse(conn, i, *reason)
             return
         self.queue.append((i, q))
         self.send(conn, status("TARGET", STATUS_OK, i, "ACCEPTED"))

@@ -16,6 +16,7 @@ sends STOP at once. Every way it ends leaves the robot halted and a report.
 
 from __future__ import annotations
 
+import json
 import os
 import queue
 import threading
@@ -97,6 +98,7 @@ class PlanExecution:
         elif self.journal and self.journal.path.exists() and self.journal.path.stat().st_size:
             raise VCPPError(f"journal {self.journal.path} exists: pass --resume to continue it, or choose a new file")
         self._stop = threading.Event()
+        self._done = threading.Event()  # set when run() has ended (waiting on it survives Ctrl-C, join does not)
         self._emergency = False
         self._thread: threading.Thread | None = None
         self._cmd = 0
@@ -119,8 +121,12 @@ class PlanExecution:
         self._stop.set()
 
     def wait(self, timeout: float | None = None) -> ExecutionReport | None:
-        if self._thread:
-            self._thread.join(timeout)
+        """The report once the run has ended, or None after ``timeout`` s. Waits on an event, not on
+        ``Thread.join``: on Python 3.11 and 3.12 a join interrupted by Ctrl-C may afterwards return at
+        once while the thread still runs, and the caller would exit before STOP reached the robot."""
+        if self._thread is None and self.report is None:
+            return None
+        self._done.wait(timeout)
         return self.report
 
     # ------------------------------------------------------------ running --
@@ -190,6 +196,7 @@ class PlanExecution:
             self.journal.write(event=outcome, last_index=self.last, message=message, t=time.time())
         self.report = ExecutionReport(outcome, self.last + 1, len(self.q), self.last, self.reconnects, message,
                                       self.latencies)
+        self._done.set()
         self._emit(self._progress(outcome, message=message or f"{self.last + 1} of {len(self.q)} waypoints executed"))
         return self.report
 
@@ -204,10 +211,21 @@ class PlanExecution:
                 deadline = time.monotonic() + 2.0
                 while time.monotonic() < deadline:
                     m = c.recv(0.2)
+                    if isinstance(m, StatusMessage) and m.device_name == "MOVE_TO_TARGET" and m.error_name == "REACHED":
+                        self._record_reached(int(m.subcode))  # reached before the STOP took effect
                     if isinstance(m, StatusMessage) and m.device_name == phase:
                         return
             except (ConnectionLost, OSError):
                 continue
+
+    def _record_reached(self, i: int) -> None:
+        """Waypoints up to ``i`` are reached (the controller works in order): journal them."""
+        if not (self.last < i < len(self.q)):
+            return
+        for j in range(self.last + 1, i + 1):
+            if self.journal:
+                self.journal.write(event="reached", index=j, q=self.q[j].tolist(), t=time.time())
+        self.last = i
 
     def _phase(self, conn: Connection, phase: str, timeout: float = 10.0) -> None:
         self._cmd += 1
@@ -233,9 +251,18 @@ class PlanExecution:
 
     def _session(self, conn: Connection, t_start: float, reached_at_start: int) -> None:
         """One connection's worth of execution; raises ConnectionLost when the link drops."""
+        # a latched emergency stop is cleared by an operator (vcpp clear-emergency), never by resuming
+        conn.send(keepalive_query())
+        st = self._await(conn, lambda m: isinstance(m, StatusMessage) and m.device_name == "KEEPALIVE", 5.0, "KEEPALIVE")
+        if st.error_name == "EMERGENCY":
+            raise VCPPError("the robot's emergency stop is latched: check the patient and the robot, then clear it "
+                            f"explicitly with 'vcpp clear-emergency --host {self.host} --port {self.port}'; nothing was sent")
         for phase in ("START_UP", "PLANNING"):
             self._phase(conn, phase)
         conn.send(StringMessage(device_name="PLAN_ID", string=self.pid))
+        # the robot must be the one the plan is for: the controller compares the tubes and says so
+        conn.send(StringMessage(device_name="ROBOT", string=json.dumps(self.robot.to_dict())))
+        self._await(conn, lambda m: isinstance(m, StatusMessage) and m.device_name == "ROBOT", 5.0, "ROBOT")
         self._cmd += 1
         conn.send(TransformMessage(device_name=f"CLB_{self._cmd}", matrix=self.robot_to_ras))
         self._await(conn, lambda m: isinstance(m, StatusMessage) and m.device_name == "CALIBRATION", 10.0, "CALIBRATION")

@@ -209,25 +209,29 @@ class RawMessage(Message):
 
 # --------------------------------------------------------------- helpers ---
 def _fixed(text: str, size: int, what: str) -> bytes:
-    b = text.encode("ascii", errors="strict") if text else b""
+    try:
+        b = text.encode("ascii", errors="strict") if text else b""
+    except UnicodeEncodeError:
+        raise ProtocolError(what, f"'{text}' is not ASCII: OpenIGTLink names are ASCII") from None
     if len(b) > size:
         raise ProtocolError(what, f"'{text}' is longer than {size} bytes")
     return b.ljust(size, b"\0")
 
 
 def _unfixed(b: bytes, what: str) -> str:
+    """A fixed-size name as text. The standard says ASCII; a peer's UTF-8 (or other) bytes are kept
+    readable, undecodable bytes and control characters as '?', so the message is still read (and
+    matches no name we use) instead of costing the connection."""
     s = b.split(b"\0", 1)[0]
-    try:
-        text = s.decode("ascii")
-    except UnicodeDecodeError:
-        raise ProtocolError(what, "is not ASCII") from None
-    if any(not (32 <= ord(c) < 127) for c in text):
-        raise ProtocolError(what, "holds control characters")
-    return text
+    text = s.decode("utf-8", errors="replace")
+    return "".join(c if (c.isprintable() and c != "\ufffd") else "?" for c in text)
 
 
 def _encode_text(text: str, encoding: int) -> bytes:
-    return text.encode("utf-8" if encoding == UTF_8 else "ascii")
+    try:
+        return text.encode("utf-8" if encoding == UTF_8 else "ascii")
+    except UnicodeEncodeError:
+        raise ProtocolError("STRING", f"'{text[:40]}' is not ASCII: send it with the UTF-8 encoding (106)") from None
 
 
 def _decode_text(b: bytes, encoding: int, what: str) -> str:
@@ -251,7 +255,7 @@ def encode_body(msg: Message) -> bytes:
         return struct.pack(">HH", msg.encoding, len(b)) + b
     if isinstance(msg, StatusMessage):
         return struct.pack(">Hq", msg.code, msg.subcode) + _fixed(msg.error_name, 20, "STATUS error name") + \
-            msg.status_string.encode("ascii") + b"\0"
+            _encode_text(msg.status_string, 3) + b"\0"
     if isinstance(msg, TransformMessage):
         m = np.asarray(msg.matrix, float)
         vals = np.concatenate([m[:3, 0], m[:3, 1], m[:3, 2], m[:3, 3]])

@@ -1,0 +1,157 @@
+"""The robot link under faults a robotics engineer tries: Ctrl-C to a real process, a latched
+emergency stop, a plan for another robot, loose targets, foreign names, and a log-friendly progress."""
+
+from __future__ import annotations
+
+import json
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+from conftest import waypoint_count
+from vcpp.errors import VCPPError
+from vcpp.link.execution import PlanExecution
+from vcpp.link.igtl import NDArrayMessage, RawMessage, StatusMessage, StringMessage, TransformMessage, encode
+from vcpp.link.protocol import Connection, command
+from vcpp.plan.document import load_plan
+
+
+def _reached(path) -> list[int]:
+    return [json.loads(x)["index"] for x in path.read_text().splitlines() if '"reached"' in x]
+
+
+def test_ctrl_c_to_a_real_process_sends_stop_flushes_the_journal_and_exits_130(plan_file, controller, tmp_path):
+    ctl = controller("--time-scale", "0.02")
+    journal = tmp_path / "j.jsonl"
+    proc = subprocess.Popen([sys.executable, "-m", "vcpp", "execute", str(plan_file), "--port", str(ctl.port),
+                             "--journal", str(journal)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 60
+    while time.monotonic() < deadline and (not journal.exists() or len(_reached(journal)) < 5):
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGINT)
+    out, err = proc.communicate(timeout=30)
+    assert proc.returncode == 130, out + err
+    assert "Traceback" not in err and "stopped" in out
+    halts = ctl.events("halt")
+    assert halts and halts[-1]["phase"] == "STOP"
+    time.sleep(0.3)
+    reached_by_robot = [e["index"] for e in ctl.events("reached")]
+    # the journal is not behind the controller: every waypoint the robot reached is recorded
+    assert _reached(journal)[-1] == reached_by_robot[-1]
+    assert json.loads(journal.read_text().splitlines()[-1])["event"] == "stopped"
+
+
+def test_emergency_latch_is_cleared_only_by_the_operator(plan_file, controller, tmp_path):
+    ctl = controller("--time-scale", "0")
+    c = Connection.connect("127.0.0.1", ctl.port, 5.0)
+    c.send(command(1, "EMERGENCY"))
+    time.sleep(0.3)
+    c.close()
+    report = PlanExecution(plan_file, port=ctl.port, journal=tmp_path / "j.jsonl").run()
+    assert report.outcome == "failed" and "emergency stop is latched" in report.message
+    assert "clear-emergency" in report.message
+    assert not ctl.events("reached")
+    r = subprocess.run([sys.executable, "-m", "vcpp", "clear-emergency", "--port", str(ctl.port)],
+                       capture_output=True, text=True, timeout=30)
+    assert r.returncode == 0 and "cleared" in r.stdout
+    report = PlanExecution(plan_file, port=ctl.port, journal=tmp_path / "j.jsonl", resume=True).run()
+    assert report.outcome == "done" and report.reached == waypoint_count(plan_file)
+
+
+def test_a_plan_for_another_tube_is_refused_before_any_move(plan_file, controller):
+    ctl = controller("--time-scale", "0", "--tube", "r23")
+    report = PlanExecution(plan_file, port=ctl.port).run()
+    assert report.outcome == "failed"
+    assert "r23" in report.message and "r17" in report.message and "ROBOT_MISMATCH" in report.message
+    assert not ctl.events("reached") and ctl.events("robot_mismatch")
+
+
+class Raw:
+    """A navigation speaking to the controller message by message."""
+
+    def __init__(self, port):
+        self.c = Connection.connect("127.0.0.1", port, 5.0)
+        self.n = 0
+
+    def phase(self, name):
+        self.n += 1
+        self.c.send(command(self.n, name))
+        return self.status(name)
+
+    def status(self, device, timeout=3.0):
+        end = time.monotonic() + timeout
+        while time.monotonic() < end:
+            m = self.c.recv(0.1)
+            if isinstance(m, StatusMessage) and m.device_name == device:
+                return m
+        raise AssertionError(f"no STATUS {device}")
+
+    def target(self, i, q, tgt=None):
+        if tgt is not None:
+            self.c.send(TransformMessage(device_name=f"TGT_{i}", matrix=tgt))
+        self.c.send(NDArrayMessage(device_name=f"JNT_{i}", array=np.asarray(q)))
+        return self.status("TARGET")
+
+
+def _ready(port, plan_id=True):
+    nav = Raw(port)
+    for p in ("START_UP", "PLANNING"):
+        assert nav.phase(p).code == 1
+    if plan_id:
+        nav.c.send(StringMessage(device_name="PLAN_ID", string="test-plan"))
+    nav.c.send(TransformMessage(device_name="CLB_9", matrix=np.eye(4)))
+    nav.status("CALIBRATION")
+    assert nav.phase("TARGETING").code == 1 and nav.phase("MOVE_TO_TARGET").code == 1
+    return nav
+
+
+def test_loose_targets_are_refused(plan_file, controller):
+    from vcpp.robot.kinematics import robot_by_name
+
+    robot = robot_by_name("r17")
+    good = np.array(load_plan(plan_file).q[0], float)
+    ctl = controller("--time-scale", "0")
+    nav = _ready(ctl.port, plan_id=False)
+    assert nav.target(0, good).error_name == "NO_PLAN"  # joints without the plan they belong to
+    nav = _ready(ctl.port)
+    assert nav.target(0, good.astype(np.complex128)).error_name == "BAD_TARGET"  # complex values
+    # after a refusal the sequence is broken: the next target is refused too, until MOVE_TO_TARGET again
+    assert nav.target(0, good).error_name == "SEQUENCE_BROKEN"
+    assert nav.phase("MOVE_TO_TARGET").code == 1
+    assert nav.target(0, np.array([good[0], good[1], 1e300])).error_name == "BAD_TARGET"  # absurd rotation
+    nav.phase("MOVE_TO_TARGET")
+    assert nav.target(5000, good).error_name == "BAD_INDEX"  # far outside the sequence
+    nav.phase("MOVE_TO_TARGET")
+    far = np.eye(4)
+    far[:3, 3] = robot.fk(good) + [1000.0, 0, 0]
+    assert nav.target(0, good, tgt=far).error_name == "TARGET_MISMATCH"  # TGT 1000 mm from FK(JNT)
+    nav.phase("MOVE_TO_TARGET")
+    near = np.eye(4)
+    near[:3, 3] = robot.fk(good) + [0.3, 0, 0]
+    st = nav.target(0, good, tgt=near)
+    assert st.code == 1 and st.error_name == "ACCEPTED"  # within 1 mm: the same waypoint
+    assert not ctl.events("reached") or ctl.events("reached")[0]["index"] == 0
+
+
+def test_a_utf8_device_name_from_a_peer_keeps_the_connection(controller):
+    ctl = controller("--time-scale", "0")
+    nav = Raw(ctl.port)
+    # a peer's STRING whose device name is UTF-8 (not ASCII): read, ignored, the link stays up
+    nav.c.send_raw(encode(RawMessage(raw_type="STRING", device_name="x", body=b"\x00\x03\x00\x02ok")).replace(
+        b"x" + b"\x00" * 19, "Gerät".encode("utf-8").ljust(20, b"\x00"), 1))
+    assert nav.phase("START_UP").code == 1
+    with pytest.raises(VCPPError, match="not ASCII"):
+        encode(StringMessage(device_name="Gerät", string="x"))
+
+
+def test_progress_without_a_terminal_is_a_few_lines(plan_file, controller):
+    ctl = controller("--time-scale", "0")
+    r = subprocess.run([sys.executable, "-m", "vcpp", "execute", str(plan_file), "--port", str(ctl.port)],
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    assert "\r" not in r.stderr and len(r.stderr) < 5000 and r.stderr.count("\n") < 60
+    assert "100.0 %" in r.stderr
