@@ -344,3 +344,21 @@ def test_plain_python_fallback_of_the_greedy_loop_gives_the_same_order():
     slow, _ = tour._greedy.py_func(q, radial, radial < 1e-6, order, starts, prio.astype(np.int64), 0,
                                    np.array([0.7, 0.15, 0.15]), True)
     assert np.array_equal(fast, slow)
+
+
+def test_coverage_on_the_source_grid_is_the_same_voxels_as_the_per_segment_resampling(case6):
+    """The one-pass masked resampling of the coverage segments onto the CT's own grid gives exactly
+    what resampling each segment on its own over the whole sub-grid gives (the rule it speeds up)."""
+    from vcpp.outputs.files import coverage_segments, on_source_grid, source_subgrid
+    from vcpp.volume.grid import LabelImage, sample_onto
+
+    req, prep, results = case6
+    res = results["vcpp"]
+    segments = coverage_segments(res)
+    m, shape = source_subgrid(res)
+    fast_m, fast = on_source_grid(res, segments)
+    assert np.allclose(fast_m, m)
+    plan_m = prep.workspace.hematoma.ijk_to_ras
+    for seg, got in zip(segments, fast):
+        slow = sample_onto(LabelImage(seg.mask.astype(np.uint8), plan_m), 1, m, shape)
+        assert np.array_equal(got.mask, slow) and slow.any()

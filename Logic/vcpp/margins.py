@@ -17,6 +17,7 @@ from typing import Sequence
 
 import numpy as np
 
+from . import defaults
 from .atomic import write_text, write_with
 from .errors import NothingLeftError, VCPPError
 from .plan.document import PlanRequest
@@ -37,7 +38,7 @@ def margin_tradeoff(request: PlanRequest, margins: Sequence[float], hematoma=Non
             raise VCPPError(f"--margins must be non-negative numbers of mm, got {m}")
     lv = hematoma or load_hematoma(request.input, request.segment, request.label, request.voxel_size,
                                    request.component)
-    tube = request.robot.name or "r17"
+    tube = request.robot.name or defaults.TUBE
     rows = []
     for m in sorted(margins):
         req = replace(request, margin_mm=m)

@@ -29,7 +29,9 @@ from typing import Callable, Iterable
 import numpy as np
 
 from .atomic import write_text, write_with
+from . import defaults
 from .errors import VCPPError
+from .robot.kinematics import SIMULATION_SET
 from .volume.phantoms import SKULL_SEMI_AXES, ray_exit_ellipsoid, shipped_phantoms_dir
 
 COLUMNS = ["run", "case", "volume_ml", "entry", "entry_r", "entry_a", "entry_s", "target_r", "target_a", "target_s",
@@ -204,8 +206,9 @@ def progress_line(done: int, total: int, t0: float, skipped: int) -> str:
     return f"[{bar}] {done}/{total} runs  left {eta_s}"
 
 
-def run_study(cases: list[Path], out: str | os.PathLike, entries: int = 10, tubes: Iterable[str] = ("r17", "r19", "r21", "r23"),
-              planners: Iterable[str] = ("vcpp", "layered"), seed: int = 0, margin_mm: float = 5.0, voxel_size: float = 1.0,
+def run_study(cases: list[Path], out: str | os.PathLike, entries: int = 10, tubes: Iterable[str] = SIMULATION_SET,
+              planners: Iterable[str] = ("vcpp", "layered"), seed: int = defaults.SEED,
+              margin_mm: float = defaults.MARGIN_MM, voxel_size: float = defaults.VOXEL_SIZE_MM,
               workers: int | None = None, scheduler: str | None = None, progress: Callable[[str], None] | None = None,
               limit: int | None = None) -> list[dict]:
     """Run (or resume) a study; returns every row. ``scheduler`` is a Dask scheduler address;

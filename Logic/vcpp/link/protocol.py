@@ -24,8 +24,19 @@ import time
 
 import numpy as np
 
-from .igtl import (Message, MessageReader, NDArrayMessage, ProtocolError, QueryMessage, SensorMessage,
-                   StatusMessage, StringMessage, TransformMessage, encode)
+from .. import defaults
+from .igtl import (
+    Message,
+    MessageReader,
+    NDArrayMessage,
+    ProtocolError,
+    QueryMessage,
+    SensorMessage,
+    StatusMessage,
+    StringMessage,
+    TransformMessage,
+    encode,
+)
 
 PHASES = ("START_UP", "PLANNING", "CALIBRATION", "TARGETING", "MOVE_TO_TARGET", "MANUAL", "STOP", "EMERGENCY")
 STATUS_OK = 1
@@ -56,7 +67,7 @@ class Connection:
         sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
 
     @classmethod
-    def connect(cls, host: str, port: int, timeout: float = 5.0, version: int = 1) -> "Connection":
+    def connect(cls, host: str, port: int, timeout: float = defaults.CONNECT_TIMEOUT_S, version: int = 1) -> "Connection":
         sock = socket.create_connection((host, port), timeout=timeout)
         sock.settimeout(None)
         return cls(sock, version)

@@ -12,15 +12,22 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from ..robot.entry import EntryFrame
+from .. import defaults
 from ..errors import VCPPError
+from ..plan.document import PlannerParams, PlanRequest
+from ..robot.entry import EntryFrame
 from ..volume.grid import VoxelGrid
+from ..volume.io import LoadedVolume, load_hematoma
 from ..volume.margin import MarginResult, apply_margin
 from .metrics import compute_metrics
-from ..plan.document import PlannerParams, PlanRequest
 from .planner import Plan, plan
-from .workspace import Obstacle, Reachability, Workspace, build_workspace, compute_reachability
-from ..volume.io import LoadedVolume, load_hematoma
+from .workspace import (
+    Obstacle,
+    Reachability,
+    Workspace,
+    build_workspace,
+    compute_reachability,
+)
 
 
 @dataclass
@@ -145,4 +152,4 @@ def warm_up() -> None:
     configs_inside(q, 160.0, 160.0, 53.4, 1 / 17, M, mask, 3, 0.5, 10.0)
     moves_inside(q[:1], q[1:], np.array([0.1]), np.array([3]), 160.0, 160.0, 53.4, 1 / 17, M, mask, 3, 0.5, 10.0)
     path_length(q[:1], q[1:], np.array([0.1]), np.array([3]), 160.0, 160.0, 53.4, 1 / 17)
-    greedy_order(q, np.zeros(2), np.ones(2, bool), np.zeros(2, int), np.arange(2), 0, (0.7, 0.15, 0.15), True)
+    greedy_order(q, np.zeros(2), np.ones(2, bool), np.zeros(2, int), np.arange(2), 0, defaults.WEIGHTS, True)

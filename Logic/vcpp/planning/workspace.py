@@ -18,16 +18,17 @@ more than the sampling step between instants.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Literal
 
 import numpy as np
 from scipy import ndimage
 
-from ..robot.entry import EntryFrame, transform_points
 from ..errors import VCPPError
+from ..robot.checks import HAVE_NUMBA, configs_inside, moves_inside
+from ..robot.entry import EntryFrame, transform_points
+from ..robot.kinematics import Robot
 from ..volume.grid import VoxelGrid
 from ..volume.margin import MarginResult
-from ..robot.checks import HAVE_NUMBA, configs_inside, moves_inside
-from ..robot.kinematics import Robot
 
 REASONS = ("joint_limits", "tube_outside_volume", "axis_misses_volume")
 _CHUNK = 4096
@@ -333,7 +334,7 @@ def build_workspace(
     margin: MarginResult,
     robot: Robot,
     frame: EntryFrame,
-    body: str = "hematoma",
+    body: Literal["hematoma", "shrunk"] = "hematoma",
     obstacles: list[Obstacle] | None = None,
     step: float | None = None,
     body_grid: VoxelGrid | None = None,

@@ -15,10 +15,12 @@ Two methods:
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Literal
 
 import numpy as np
 from scipy import ndimage
 
+from .. import defaults
 from ..errors import NothingLeftError, VCPPError
 from .grid import VoxelGrid, describe_pieces
 
@@ -54,7 +56,8 @@ def inside_distance_mm(grid: VoxelGrid) -> np.ndarray:
     return np.where(grid.mask, np.maximum(d, 0.0), 0.0)
 
 
-def apply_margin(grid: VoxelGrid, margin_mm: float = 5.0, method: str = "distance") -> MarginResult:
+def apply_margin(grid: VoxelGrid, margin_mm: float = defaults.MARGIN_MM,
+                 method: Literal["distance", "centroid"] = defaults.MARGIN_METHOD) -> MarginResult:
     """Shrink the hematoma by ``margin_mm`` (mm) with the given method.
 
     Raises :class:`VCPPError` when nothing is left; warns when the margin
