@@ -117,6 +117,8 @@ def test_loose_targets_are_refused(plan_file, controller):
     ctl = controller("--time-scale", "0")
     nav = _ready(ctl.port, plan_id=False)
     assert nav.target(0, good).error_name == "NO_PLAN"  # joints without the plan they belong to
+    nav.c.close()  # one navigation at a time
+    time.sleep(0.2)
     nav = _ready(ctl.port)
     assert nav.target(0, good.astype(np.complex128)).error_name == "BAD_TARGET"  # complex values
     # after a refusal the sequence is broken: the next target is refused too, until MOVE_TO_TARGET again
@@ -155,3 +157,85 @@ def test_progress_without_a_terminal_is_a_few_lines(plan_file, controller):
     assert r.returncode == 0, r.stderr
     assert "\r" not in r.stderr and len(r.stderr) < 5000 and r.stderr.count("\n") < 60
     assert "100.0 %" in r.stderr
+
+
+def test_watchdog_halts_the_robot_when_the_navigation_freezes(plan_file, controller, tmp_path):
+    ctl = controller("--time-scale", "0.05")
+    journal = tmp_path / "j.jsonl"
+    proc = subprocess.Popen([sys.executable, "-m", "vcpp", "execute", str(plan_file), "--port", str(ctl.port),
+                             "--journal", str(journal), "--quiet"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True)
+    try:
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline and (not journal.exists() or len(_reached(journal)) < 3):
+            time.sleep(0.05)
+        proc.send_signal(signal.SIGSTOP)  # the navigation freezes (no keep-alive, nothing read)
+        time.sleep(2.5)
+        n_then = len(ctl.events("reached"))
+        time.sleep(1.5)
+        assert len(ctl.events("reached")) == n_then  # halted: nothing moves while the navigation is frozen
+        halts = [e for e in ctl.events("halt") if e.get("reason") == "watchdog"]
+        assert halts
+    finally:
+        proc.send_signal(signal.SIGCONT)
+        out, err = proc.communicate(timeout=30)
+    # the navigation, woken, learns the robot stopped and ends without moving it further
+    assert proc.returncode == 3 and "WATCHDOG" in out
+
+
+def test_one_navigation_at_a_time_and_others_are_told_why(plan_file, controller):
+    ctl = controller("--time-scale", "0.02")
+    ex = PlanExecution(plan_file, port=ctl.port).start()
+    try:
+        time.sleep(1.0)
+        for _ in range(20):  # garbage and curious clients do not displace the executor
+            c = Connection.connect("127.0.0.1", ctl.port, 5.0)
+            m = None
+            end = time.monotonic() + 3
+            while m is None and time.monotonic() < end:
+                m = c.recv(0.1)
+            c.close()
+            assert isinstance(m, StatusMessage) and m.device_name == "BUSY"
+        ex.stop()
+        report = ex.wait(20)
+    finally:
+        ex.stop()
+    assert report.outcome == "stopped" and report.reconnects == 0
+    assert len(ctl.events("refused_connection")) == 20
+
+
+def test_a_client_that_never_reads_does_not_freeze_the_controller(controller):
+    from vcpp.link.protocol import keepalive_query
+
+    ctl = controller("--time-scale", "0")
+    flood = Connection.connect("127.0.0.1", ctl.port, 5.0)
+    flood.sock.setsockopt(__import__("socket").SOL_SOCKET, __import__("socket").SO_RCVBUF, 4096)
+    blob = encode(keepalive_query()) * 5000
+    t0 = time.monotonic()
+    for _ in range(40):
+        try:
+            flood.send_raw(blob)  # 200 000 requests (18 MB of answers), none ever read
+        except Exception:
+            break
+    # the controller is not blocked in a send: it drops the flooding client and serves the next one
+    deadline = time.monotonic() + 10
+    served = False
+    from vcpp.link.protocol import ConnectionLost
+
+    while time.monotonic() < deadline and not served:
+        c = Connection.connect("127.0.0.1", ctl.port, 5.0)
+        try:
+            c.send(command(1, "START_UP"))
+            end = time.monotonic() + 1.0
+            while time.monotonic() < end:
+                m = c.recv(0.1)
+                if isinstance(m, StatusMessage) and m.device_name == "START_UP":
+                    served = True
+                    break
+        except ConnectionLost:
+            time.sleep(0.1)  # told BUSY while the flooding client is still connected: try again
+        c.close()
+    flood.close()
+    assert served and time.monotonic() - t0 < 30
+    # the flooding client was dropped because it did not read (its answers piled up past the bound)
+    assert any("does not read" in e.get("reason", "") for e in ctl.events("disconnected"))

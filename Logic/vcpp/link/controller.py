@@ -33,6 +33,10 @@ from .protocol import (PHASES, STATUS_CONFIG_ERROR, STATUS_NOT_READY, STATUS_OK,
                              ack, index_of, joints_message, status)
 
 STREAM_PERIOD = 0.05  # s between CURRENT_POSITION / CURRENT_JOINTS while moving
+#: The navigation pings every 0.4 s: this long without a message from it while moving halts the robot.
+WATCHDOG_S = 1.0
+#: Bytes of answers a client may leave unread before it is dropped (sending never blocks).
+OUTBOX_LIMIT = 1_000_000
 
 
 @dataclass
@@ -96,16 +100,41 @@ class SimulatedController:
         try:
             while not self._stop.is_set():
                 socks = [self.server] + ([conn.sock] if conn and time.monotonic() >= stalled_until else [])
+                writers = [conn.sock] if conn is not None and conn.outbox else []
                 timeout = min(STREAM_PERIOD, self._motion_left()) if self.motion else 0.2
-                ready, _, _ = select.select(socks, [], [], timeout)
+                ready, writable, _ = select.select(socks, writers, [], min(timeout, WATCHDOG_S / 4))
+                if conn is not None and writable:
+                    try:
+                        conn.flush()
+                    except ConnectionLost as exc:
+                        self._drop(conn, str(exc))
+                        conn = None
+                        continue
                 if self.server in ready:
                     sock, _ = self.server.accept()
+                    if conn is not None and time.monotonic() - conn.last_received <= WATCHDOG_S:
+                        # one navigation at a time: the robot's operator is not displaced by another client
+                        self._refuse_connection(sock)
+                        continue
                     if conn is not None:
-                        self._drop(conn, "replaced by a new connection")
-                    conn = Connection(sock)
+                        self._drop(conn, f"silent for over {WATCHDOG_S:g} s, replaced by a new connection")
+                    conn = Connection(sock, outbox_limit=OUTBOX_LIMIT)
                     received = 0
                     stalled_until = 0.0
                     self.log(event="connected")
+                    continue
+                if conn is not None and (self.motion is not None or self.queue) and \
+                        time.monotonic() - conn.last_received > WATCHDOG_S and time.monotonic() >= stalled_until:
+                    # the navigation's keep-alive stopped: halt where we are and say why
+                    self.halt()
+                    self.phase = "STOP"
+                    self.log(event="halt", phase="STOP", reason="watchdog", q=self.q.tolist())
+                    try:
+                        self.send(conn, status("STOP", STATUS_NOT_READY, 0, "WATCHDOG",
+                                               f"no message from the navigation for {WATCHDOG_S:g} s: robot halted"))
+                    except ConnectionLost as exc:
+                        self._drop(conn, str(exc))
+                        conn = None
                     continue
                 if conn is not None and conn.sock in ready:
                     try:
@@ -145,6 +174,22 @@ class SimulatedController:
 
     def shutdown(self) -> None:
         self._stop.set()
+
+    def _refuse_connection(self, sock: socket.socket) -> None:
+        """Tell a second client why it is not served, and close it."""
+        try:
+            sock.settimeout(0.5)
+            other = Connection(sock)
+            other.send(status("BUSY", STATUS_NOT_READY, 0, "BUSY",
+                              "another navigation is connected to this robot: one at a time"))
+        except (ConnectionLost, OSError):
+            pass
+        finally:
+            try:
+                sock.close()
+            except OSError:
+                pass
+        self.log(event="refused_connection", reason="another navigation is connected")
 
     def _drop(self, conn: Connection, why: str) -> None:
         # losing the operator stops the robot where it is

@@ -326,7 +326,8 @@ class PlanExecution:
             elif isinstance(m, StatusMessage) and m.device_name == "TARGET" and m.code != STATUS_OK:
                 raise VCPPError(f"the controller refused waypoint {m.subcode}: {m.error_name} {m.status_string}")
             elif isinstance(m, StatusMessage) and m.device_name in ("STOP", "EMERGENCY"):
-                raise VCPPError(f"the controller stopped ({m.device_name}): {m.status_string}")
+                raise VCPPError(f"the controller stopped ({m.device_name}{', ' + m.error_name if m.error_name else ''}): "
+                                f"{m.status_string}")
             elif isinstance(m, SensorMessage) and m.device_name == "CURRENT_JOINTS":
                 self.current_q = np.asarray(m.values, float)
 

@@ -56,10 +56,16 @@ class Connection:
     or the peer speaks 2 (``follow_peer``: from its first version-2 message on).
     """
 
-    def __init__(self, sock: socket.socket, version: int = 1, follow_peer: bool = True):
+    def __init__(self, sock: socket.socket, version: int = 1, follow_peer: bool = True,
+                 outbox_limit: int | None = None):
         self.sock = sock
         self.version = version
         self.follow_peer = follow_peer
+        # with ``outbox_limit`` (the controller's side) sending never blocks: bytes the peer has not
+        # taken wait here, flushed when the socket is writable; a peer that lets more than the limit
+        # pile up does not read its answers and is dropped (ConnectionLost)
+        self.outbox_limit = outbox_limit
+        self.outbox = bytearray()
         self.reader = MessageReader()
         self._pending: list[Message] = []
         self.errors: list[ProtocolError] = []
@@ -73,16 +79,30 @@ class Connection:
         return cls(sock, version)
 
     def send(self, msg: Message) -> None:
-        try:
-            self.sock.sendall(encode(msg, max(self.version, msg.header_version)))
-        except OSError as exc:
-            raise ConnectionLost(f"send failed: {exc}") from None
+        self.send_raw(encode(msg, max(self.version, msg.header_version)))
 
     def send_raw(self, data: bytes) -> None:
+        if self.outbox_limit is not None:
+            self.outbox += data
+            self.flush()
+            if len(self.outbox) > self.outbox_limit:
+                raise ConnectionLost(f"the peer does not read its answers ({len(self.outbox)} bytes waiting)")
+            return
         try:
             self.sock.sendall(data)
         except OSError as exc:
             raise ConnectionLost(f"send failed: {exc}") from None
+
+    def flush(self) -> None:
+        """Send what the socket takes now, without blocking (outbox mode)."""
+        while self.outbox:
+            try:
+                n = self.sock.send(self.outbox, socket.MSG_DONTWAIT)
+            except (BlockingIOError, InterruptedError):
+                return
+            except OSError as exc:
+                raise ConnectionLost(f"send failed: {exc}") from None
+            del self.outbox[:n]
 
     def recv(self, timeout: float) -> Message | None:
         """The next message, or None if none arrived within ``timeout`` s.
