@@ -239,3 +239,69 @@ def test_a_client_that_never_reads_does_not_freeze_the_controller(controller):
     assert served and time.monotonic() - t0 < 30
     # the flooding client was dropped because it did not read (its answers piled up past the bound)
     assert any("does not read" in e.get("reason", "") for e in ctl.events("disconnected"))
+
+
+def _start_controller(port, log, state=None, time_scale="0.02"):
+    cmd = [sys.executable, "-m", "vcpp", "controller", "--port", str(port), "--time-scale", time_scale, "--log", str(log)]
+    if state:
+        cmd += ["--state", str(state)]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    line = proc.stdout.readline()
+    assert "listening" in line, line + proc.stderr.read()
+    return proc, int(line.split(":")[1].split()[0])
+
+
+def _log_reached(*logs):
+    out = []
+    for log in logs:
+        if log.exists():
+            out += [json.loads(x)["index"] for x in log.read_text().splitlines() if '"reached"' in x]
+    return out
+
+
+def test_a_controller_killed_and_restarted_mid_plan_runs_each_waypoint_once(plan_file, tmp_path):
+    state = tmp_path / "robot-state.json"
+    log1, log2 = tmp_path / "c1.log", tmp_path / "c2.log"
+    c1, port = _start_controller(0, log1, state)
+    ex = PlanExecution(plan_file, port=port, journal=tmp_path / "j.jsonl", reconnect_for_s=30).start()
+    try:
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline and len(_log_reached(log1)) < 20:
+            time.sleep(0.02)
+        c1.kill()  # a crash: no goodbye, REACHED reports in flight are lost
+        c1.wait()
+        c2, _ = _start_controller(port, log2, state, time_scale="0")
+        try:
+            report = ex.wait(120)
+        finally:
+            c2.terminate()
+            c2.wait(10)
+    finally:
+        ex.stop()
+    n = waypoint_count(plan_file)
+    assert report.outcome == "done" and report.reconnects >= 1
+    # the robot kept its joints and progress over the restart: every waypoint exactly once, in order
+    assert _log_reached(log1, log2) == list(range(n))
+
+
+def test_a_robot_that_is_not_where_the_plan_left_it_is_refused(plan_file, tmp_path):
+    log1, log2 = tmp_path / "c1.log", tmp_path / "c2.log"
+    c1, port = _start_controller(0, log1, None)
+    journal = tmp_path / "j.jsonl"
+    ex = PlanExecution(plan_file, port=port, journal=journal, reconnect_for_s=30).start()
+    try:
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline and len(_log_reached(log1)) < 20:
+            time.sleep(0.02)
+        c1.kill()
+        c1.wait()
+        c2, _ = _start_controller(port, log2, None, time_scale="0")  # no state: the robot is at home
+        try:
+            report = ex.wait(60)
+        finally:
+            c2.terminate()
+            c2.wait(10)
+    finally:
+        ex.stop()
+    assert report.outcome == "failed" and "not where the plan left it" in report.message
+    assert _log_reached(log2) == []  # not one move from home toward the plan's next waypoint

@@ -647,7 +647,7 @@ def cmd_controller(args) -> int:
 
     robot = resolve_robot(None if args.radius else args.tube, args.radius)
     faults = Faults(args.drop_every, args.stall_after, args.stall_seconds, args.corrupt_sent, args.refuse)
-    run_controller(args.host, args.port, robot, args.time_scale, args.log, faults)
+    run_controller(args.host, args.port, robot, args.time_scale, args.log, faults, args.state)
     return 0
 
 
@@ -850,6 +850,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--radius", type=float, help="a simulation tube of this radius in mm instead of --tube")
     p.add_argument("--time-scale", type=float, default=1.0, help="x real motion time; 0 = arrive at once")
     p.add_argument("--log", help="JSON-lines log of every message received and waypoint reached")
+    p.add_argument("--state", help="file where the controller keeps the joints and each plan's last reached waypoint, "
+                   "saved before each REACHED: a restarted controller goes on from it, as a robot with encoders")
     p.add_argument("--drop-every", type=int, default=0, help="fault: close the connection after every N messages (0: never)")
     p.add_argument("--stall-after", type=int, default=0, help="fault: stop answering after N messages ... (0: never)")
     p.add_argument("--stall-seconds", type=float, default=3.0, help="... for this many seconds")

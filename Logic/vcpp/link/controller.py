@@ -17,6 +17,7 @@ message, refuse the target with a given waypoint index.
 from __future__ import annotations
 
 import json
+import os
 import select
 import socket
 import threading
@@ -52,7 +53,8 @@ class SimulatedController:
     """The robot's controller process (see the module docstring)."""
 
     def __init__(self, host: str = defaults.HOST, port: int = defaults.PORT, robot: Robot | None = None,
-                 time_scale: float = 1.0, log_path: str | None = None, faults: Faults | None = None):
+                 time_scale: float = 1.0, log_path: str | None = None, faults: Faults | None = None,
+                 state_path: str | None = None):
         self.robot = robot or robot_by_name(defaults.TUBE)
         self.time_scale = float(time_scale)
         self.faults = faults or Faults()
@@ -82,6 +84,11 @@ class SimulatedController:
         self._stalled = False
         self.sequence_broken = False
         self.tgt: dict[int, np.ndarray] = {}  # tip translation (RAS) of each TGT_<i> received
+        # what a robot keeps over a restart of its controller: the joints (its encoders) and the last
+        # waypoint reached of each plan, saved (fsync'd) before each REACHED is reported
+        self.state_path = state_path
+        if state_path:
+            self._load_state()
         self.robot_checked: bool | None = None  # None: the navigation has not said which robot it plans for
 
     # ------------------------------------------------------------ logging --
@@ -365,8 +372,35 @@ class SimulatedController:
     def halt(self) -> None:
         if self.motion is not None:
             self.q = self._position_now()
+            self._save_state()
         self.motion = None
         self.queue.clear()
+
+    def _save_state(self) -> None:
+        if not self.state_path:
+            return
+        from ..atomic import atomic_path
+
+        text = json.dumps({"format": "vcpp-controller-state", "version": 1, "q": self.q.tolist(),
+                           "progress": self.progress})
+        with atomic_path(self.state_path) as tmp:
+            with open(tmp, "w", encoding="utf-8") as f:
+                f.write(text)
+                f.flush()
+                os.fsync(f.fileno())
+
+    def _load_state(self) -> None:
+        try:
+            st = json.loads(open(self.state_path, encoding="utf-8").read())
+        except FileNotFoundError:
+            return
+        except (OSError, ValueError) as exc:
+            raise VCPPError(f"the controller state {self.state_path} cannot be read ({exc}): move it away to start "
+                            "afresh") from None
+        if st.get("format") != "vcpp-controller-state" or st.get("version") != 1:
+            raise VCPPError(f"{self.state_path} is not a controller state of this version")
+        self.q = np.asarray(st["q"], float)
+        self.progress = {str(k): int(v) for k, v in st.get("progress", {}).items()}
 
     def _motion_left(self) -> float:
         _, _, _, t0, dur = self.motion  # type: ignore[misc]
@@ -388,6 +422,7 @@ class SimulatedController:
                 self.q = qb.copy()
                 self.motion = None
                 self.progress[self.plan_id] = i
+                self._save_state()
                 self.log(event="reached", index=i, q=self.q.tolist())
                 self.send(conn, status("MOVE_TO_TARGET", STATUS_OK, i, "REACHED"))
             if not self.queue:
@@ -397,8 +432,9 @@ class SimulatedController:
             self.motion = (i, self.q.copy(), q, time.monotonic(), dur)
 
 
-def run_controller(host: str, port: int, robot: Robot, time_scale: float, log: str | None, faults: Faults) -> None:
-    ctl = SimulatedController(host, port, robot, time_scale, log, faults)
+def run_controller(host: str, port: int, robot: Robot, time_scale: float, log: str | None, faults: Faults,
+                   state: str | None = None) -> None:
+    ctl = SimulatedController(host, port, robot, time_scale, log, faults, state)
     print(f"vcpp controller listening on {host}:{ctl.port} (tube {robot.name or robot.r}, time scale {time_scale:g})",
           flush=True)
     try:

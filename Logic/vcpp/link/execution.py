@@ -218,6 +218,33 @@ class PlanExecution:
             except (ConnectionLost, OSError):
                 continue
 
+    #: How far (mm of each tube, rad of rotation) the robot may be from the segment of the plan it was on.
+    POSITION_TOLERANCE = (0.5, 0.5, 0.01)
+
+    def _check_where_the_robot_is(self) -> None:
+        """Before any move after a (re)connection: the robot must be at the last reached waypoint, or on
+        the plan's segment from it to the next (a move interrupted by the lost link). Anything else
+        (a controller restarted at home, a robot moved by hand) is refused: no move that no motion
+        check has seen is sent."""
+        if self.last < 0 or self.current_q is None:
+            return
+        q = np.asarray(self.current_q, float)
+        a = self.q[self.last]
+        b = self.q[min(self.last + 1, len(self.q) - 1)]
+        d = b - a
+        d[2] = self.robot.angle_difference(a[2], b[2])
+        t = float(np.clip(((q - a) @ d) / (d @ d), 0.0, 1.0)) if d @ d > 0 else 0.0
+        near = a + t * d
+        off = np.abs(q - near)
+        off[2] = abs(self.robot.angle_difference(near[2], q[2]))
+        tol = np.array(self.POSITION_TOLERANCE)
+        if np.any(off > tol):
+            raise VCPPError(
+                f"the robot is not where the plan left it: joints {np.round(q, 2).tolist()} are "
+                f"{off[0]:.1f} mm, {off[1]:.1f} mm, {off[2]:.3f} rad from the plan after waypoint {self.last} "
+                f"(tolerance {tol[0]:g} mm, {tol[2]:g} rad); nothing was sent. Bring the robot back to waypoint "
+                f"{self.last} along a checked path, or re-plan from where it is (vcpp replan --q=...)")
+
     def _record_reached(self, i: int) -> None:
         """Waypoints up to ``i`` are reached (the controller works in order): journal them."""
         if not (self.last < i < len(self.q)):
@@ -282,6 +309,7 @@ class PlanExecution:
         conn.send(joints_query())
         js = self._await(conn, lambda m: isinstance(m, SensorMessage) and m.device_name == "CURRENT_JOINTS", 5.0, "joints")
         self.current_q = np.asarray(js.values, float)
+        self._check_where_the_robot_is()
         next_send = self.last + 1
         in_flight: list[int] = []
         last_ping = time.monotonic()
