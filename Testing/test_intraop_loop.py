@@ -59,12 +59,18 @@ def test_replan_after_a_partial_run_includes_what_the_first_plan_had_left(n, tmp
     assert ws.motions_valid(p.q[:-1], p.q[1:]).all() and ws.robot.within_limits(p.q).all()
 
 
-def test_cavity_given_or_derived_gives_the_same_targets_without_deformation(tmp_path):
-    res, doc = planned_case(7, tmp_path)
+def partly_aspirated(n: int, tmp_path):
+    """Case ``n`` planned, aspirated (2 mm) along the first third of its plan: the plan, its grid,
+    where the robot stopped, the residual and the cavity."""
+    res, doc = planned_case(n, tmp_path)
     grid = res.prepared.workspace.hematoma
     upto = len(doc) // 3
     post = aspirate(grid, tip_path_ras(doc, upto), 2.0)
-    cavity = grid.mask & ~post.mask
+    return doc, grid, upto, post, grid.mask & ~post.mask
+
+
+def test_cavity_given_or_derived_gives_the_same_targets_without_deformation(tmp_path):
+    doc, grid, upto, post, cavity = partly_aspirated(7, tmp_path)
     write_scan(tmp_path / "post.seg.nrrd", post, extra=[("Cavity", cavity)], oblique=False)
     derived = replan(doc, tmp_path / "post.seg.nrrd", doc.q[upto], segment="Hematoma")
     given = replan(doc, tmp_path / "post.seg.nrrd", doc.q[upto], segment="Hematoma", cavity_segment="Cavity")
@@ -78,11 +84,7 @@ def test_cavity_given_or_derived_gives_the_same_targets_without_deformation(tmp_
 
 
 def test_with_deformation_targets_keep_the_margin_from_brain(tmp_path):
-    res, doc = planned_case(3, tmp_path)
-    grid = res.prepared.workspace.hematoma
-    upto = len(doc) // 3
-    post = aspirate(grid, tip_path_ras(doc, upto), 2.0)
-    cavity = grid.mask & ~post.mask
+    doc, grid, upto, post, cavity = partly_aspirated(3, tmp_path)
     moved_res, moved_cav = brain_shift(post, [post.mask, cavity], cavity, 0.5)
     moved_cav &= ~moved_res
     write_scan(tmp_path / "post.seg.nrrd", post.with_mask(moved_res), extra=[("Cavity", moved_cav)], oblique=False)

@@ -259,8 +259,10 @@ def _log_reached(*logs):
     return out
 
 
-def test_a_controller_killed_and_restarted_mid_plan_runs_each_waypoint_once(plan_file, tmp_path):
-    state = tmp_path / "robot-state.json"
+def _crash_controller_mid_plan(plan_file, tmp_path, keep_state: bool):
+    """Execute; kill -9 the controller after 20 waypoints; restart it on the same port (with its
+    state file or without); return the report and the two controllers' logs."""
+    state = tmp_path / "robot-state.json" if keep_state else None
     log1, log2 = tmp_path / "c1.log", tmp_path / "c2.log"
     c1, port = _start_controller(0, log1, state)
     ex = PlanExecution(plan_file, port=port, journal=tmp_path / "j.jsonl", reconnect_for_s=30).start()
@@ -278,30 +280,17 @@ def test_a_controller_killed_and_restarted_mid_plan_runs_each_waypoint_once(plan
             c2.wait(10)
     finally:
         ex.stop()
-    n = waypoint_count(plan_file)
+    return report, log1, log2
+
+
+def test_a_controller_killed_and_restarted_mid_plan_runs_each_waypoint_once(plan_file, tmp_path):
+    report, log1, log2 = _crash_controller_mid_plan(plan_file, tmp_path, keep_state=True)
     assert report.outcome == "done" and report.reconnects >= 1
     # the robot kept its joints and progress over the restart: every waypoint exactly once, in order
-    assert _log_reached(log1, log2) == list(range(n))
+    assert _log_reached(log1, log2) == list(range(waypoint_count(plan_file)))
 
 
 def test_a_robot_that_is_not_where_the_plan_left_it_is_refused(plan_file, tmp_path):
-    log1, log2 = tmp_path / "c1.log", tmp_path / "c2.log"
-    c1, port = _start_controller(0, log1, None)
-    journal = tmp_path / "j.jsonl"
-    ex = PlanExecution(plan_file, port=port, journal=journal, reconnect_for_s=30).start()
-    try:
-        deadline = time.monotonic() + 60
-        while time.monotonic() < deadline and len(_log_reached(log1)) < 20:
-            time.sleep(0.02)
-        c1.kill()
-        c1.wait()
-        c2, _ = _start_controller(port, log2, None, time_scale="0")  # no state: the robot is at home
-        try:
-            report = ex.wait(60)
-        finally:
-            c2.terminate()
-            c2.wait(10)
-    finally:
-        ex.stop()
+    report, _, log2 = _crash_controller_mid_plan(plan_file, tmp_path, keep_state=False)  # restarted at home
     assert report.outcome == "failed" and "not where the plan left it" in report.message
     assert _log_reached(log2) == []  # not one move from home toward the plan's next waypoint
