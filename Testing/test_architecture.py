@@ -136,6 +136,8 @@ def test_plan_document_round_trips_and_rejects_damage(tmp_path):
     assert back.plan_id == doc.plan_id and back.robot == robot and back.grid_shape == (10, 11, 12)
     raw = json.loads(path.read_text())
     assert "voxel" not in raw["waypoints"][1]  # a via visits no voxel
+    # the hand-formatted waypoint lines are the JSON document the encoder would write
+    assert raw == json.loads(json.dumps({**doc.to_dict(), "waypoints": doc.waypoint_dicts()}))
     for damage, message in ((lambda d: d.update(version=2), "version 2"),
                             (lambda d: d["waypoints"][1].update(kind="jump"), "kind 'jump'"),
                             (lambda d: d["waypoints"][2].update(q=[1, "a", 2]), "q"),

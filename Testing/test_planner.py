@@ -250,7 +250,15 @@ def test_plan_files(tmp_path, case6):
     rd = vtkXMLPolyDataReader()
     rd.SetFileName(str(files["vtp"]))
     rd.Update()
-    assert rd.GetOutput().GetNumberOfLines() == 3  # tip path + tube at the first and last waypoints
+    poly = rd.GetOutput()  # read by VTK's own reader: our numpy writer makes the format VTK expects
+    assert poly.GetNumberOfLines() == 3  # tip path + tube at the first and last waypoints
+    from vtkmodules.util.numpy_support import vtk_to_numpy
+
+    assert vtk_to_numpy(poly.GetCellData().GetArray("part")).tolist() == [0, 1, 2]
+    assert poly.GetFieldData().GetAbstractArray("part_names").GetValue(0).split(";")[0] == "tip path"
+    # the tube at the last waypoint ends at that waypoint's tip (RAS)
+    pts = vtk_to_numpy(poly.GetPoints().GetData())
+    assert np.allclose(pts[-1], res.plan.tip_ras[-1], atol=1e-6)
     assert files["picture"].stat().st_size > 20_000
 
 

@@ -13,7 +13,7 @@ from typing import Callable
 
 import numpy as np
 
-from ..atomic import write_text, write_with
+from ..atomic import write_text
 from ..plan.document import PlanDocument
 from ..robot.entry import transform_points
 from ..errors import VCPPError
@@ -115,40 +115,40 @@ def tube_polydata_points(robot: Robot, robot_to_ras: np.ndarray, q: np.ndarray, 
     return transform_points(robot_to_ras, robot.backbone(q, step=step))
 
 
+def _vtk_binary(a: np.ndarray) -> str:
+    """A VTK XML inline binary DataArray body: base64 of a UInt32 byte count, then the raw data."""
+    import base64
+
+    raw = np.ascontiguousarray(a).astype(a.dtype.newbyteorder("<"), copy=False).tobytes()
+    return base64.b64encode(np.uint32(len(raw)).astype("<u4").tobytes() + raw).decode("ascii")
+
+
 def write_vtp(path: str | os.PathLike, lines: list[np.ndarray], names: list[str]) -> None:
-    """Polylines (RAS mm) as VTK XML polydata with a ``part`` cell array naming each (LPS-free: VTK is RAS here)."""
-    from vtkmodules.util.numpy_support import numpy_to_vtk
-    from vtkmodules.vtkCommonCore import vtkIntArray, vtkPoints
-    from vtkmodules.vtkCommonDataModel import vtkCellArray, vtkPolyData
-    from vtkmodules.vtkIOXML import vtkXMLPolyDataWriter
-
-    from vtkmodules.util.numpy_support import numpy_to_vtkIdTypeArray
-
-    pts = vtkPoints()
-    allp = np.vstack(lines) if lines else np.zeros((0, 3))
-    pts.SetData(numpy_to_vtk(np.ascontiguousarray(allp, float), deep=True))
-    # one polyline per part: offsets and connectivity as arrays (no per-point Python loop)
+    """Polylines (RAS mm) as VTK XML polydata (``.vtp``, inline binary) with a ``part`` cell array
+    numbering them and a ``names`` field data array naming them. Written with numpy, not VTK: the
+    format is a few lines of XML, and importing VTK would cost the command 0.15 s and 50 MB."""
+    pts = np.vstack(lines).astype(np.float64) if lines else np.zeros((0, 3))
     sizes = np.array([len(line) for line in lines], np.int64)
-    offsets = np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64)
-    cells = vtkCellArray()
-    cells.SetData(numpy_to_vtkIdTypeArray(offsets, deep=True),
-                  numpy_to_vtkIdTypeArray(np.arange(offsets[-1], dtype=np.int64), deep=True))
-    part = numpy_to_vtk(np.arange(len(lines), dtype=np.int32), deep=True, array_type=vtkIntArray().GetDataType())
-    part.SetName("part")
-    poly = vtkPolyData()
-    poly.SetPoints(pts)
-    poly.SetLines(cells)
-    poly.GetCellData().AddArray(part)
-
-    def _write(tmp: Path) -> None:
-        w = vtkXMLPolyDataWriter()
-        w.SetFileName(str(tmp))
-        w.SetInputData(poly)
-        w.SetCompressionLevel(1)  # zlib 1: a fifth of the time of the default for 15 % more bytes
-        if not w.Write():
-            raise VCPPError(f"VTK could not write {path}")
-
-    write_with(path, _write, suffix=".vtp")
+    offsets = np.cumsum(sizes).astype(np.int64)  # VTK XML: the end of each cell
+    conn = np.arange(int(offsets[-1]) if len(offsets) else 0, dtype=np.int64)
+    part = np.arange(len(lines), dtype=np.int32)
+    label = ";".join(n.replace(";", ",").replace("<", "(").replace(">", ")").replace("&", "and") for n in names)
+    name_bytes = " ".join(str(b) for b in label.encode("utf-8") + bytes(1))  # a VTK string array: bytes, NUL-ended
+    xml = (
+        '<?xml version="1.0"?>\n'
+        '<VTKFile type="PolyData" version="1.0" byte_order="LittleEndian" header_type="UInt32">\n'
+        f' <PolyData>\n  <FieldData>\n   <Array type="String" Name="part_names" NumberOfTuples="1" format="ascii">'
+        f'{name_bytes}</Array>\n  </FieldData>\n'
+        f'  <Piece NumberOfPoints="{len(pts)}" NumberOfVerts="0" NumberOfLines="{len(lines)}" NumberOfStrips="0" '
+        'NumberOfPolys="0">\n'
+        f'   <Points>\n    <DataArray type="Float64" NumberOfComponents="3" format="binary">{_vtk_binary(pts)}'
+        '</DataArray>\n   </Points>\n'
+        f'   <CellData Scalars="part">\n    <DataArray type="Int32" Name="part" format="binary">{_vtk_binary(part)}'
+        '</DataArray>\n   </CellData>\n'
+        f'   <Lines>\n    <DataArray type="Int64" Name="connectivity" format="binary">{_vtk_binary(conn)}</DataArray>\n'
+        f'    <DataArray type="Int64" Name="offsets" format="binary">{_vtk_binary(offsets)}</DataArray>\n   </Lines>\n'
+        '  </Piece>\n </PolyData>\n</VTKFile>\n')
+    write_text(path, xml)
 
 
 def write_outputs(result: PlanResult, out_dir: str | os.PathLike, tube_at: list[int] | None = None,

@@ -264,11 +264,24 @@ class PlanDocument:
         return out
 
     def dumps(self) -> str:
-        """``plan.json`` text: the header indented, one compact line per waypoint (json's C encoder,
-        no per-float Python loop; the same JSON document as a fully indented one)."""
+        """``plan.json`` text: the header indented, one compact line per waypoint. The waypoint lines
+        are formatted directly (``repr`` of a float is what json writes), a third of the time of
+        building a dict per waypoint for the encoder; the same JSON document as the encoder's."""
+        for what, a in (("q", self.q), ("tip_ras", self.tip_ras)):
+            if len(a) and not np.all(np.isfinite(a)):
+                raise PlanFileError(f"the plan has a non-finite {what}: it cannot be written")
         head = json.dumps(self.to_dict(), indent=1, allow_nan=False)
-        lines = ",\n".join("  " + json.dumps(w, allow_nan=False) for w in self.waypoint_dicts())
-        return head[:-2] + ',\n "waypoints": [\n' + lines + "\n ]\n}\n"
+        qs, tips, vox, visit = self.q.tolist(), self.tip_ras.tolist(), self.voxel.tolist(), self.visit_mask.tolist()
+        rows = []
+        for i, k in enumerate(self.kind):
+            q, t = qs[i], tips[i]
+            row = (f'  {{"index": {i}, "kind": "{k}", "q": [{q[0]!r}, {q[1]!r}, {q[2]!r}], '
+                   f'"tip_ras": [{t[0]!r}, {t[1]!r}, {t[2]!r}]')
+            if visit[i] and k != "via":
+                v = vox[i]
+                row += f', "voxel": [{v[0]}, {v[1]}, {v[2]}]'
+            rows.append(row + "}")
+        return head[:-2] + ',\n "waypoints": [\n' + ",\n".join(rows) + "\n ]\n}\n"
 
     def write(self, path: str | os.PathLike) -> Path:
         """Write ``plan.json`` atomically."""
