@@ -82,6 +82,7 @@ class _Cover:
         self.dflat = self.offsets @ strides
         self.size = int(np.prod(self.pshape))
         self.ras_to_ijk = ws.hematoma.ras_to_ijk
+        self._seen = np.zeros(self.size, np.int64)  # scratch for de-duplicating without sorting
 
     def voxels_of(self, ras: np.ndarray) -> np.ndarray:
         """Nearest-voxel indices (n, 3) of RAS points, those inside the grid."""
@@ -99,9 +100,12 @@ class _Cover:
         """Hematoma voxels (padded flat indices) within the radius of the voxels ``ijk`` (the metric's rule)."""
         if not len(ijk):
             return np.zeros(0, np.int64)
-        f = np.unique(self.flat(ijk))
-        c = np.unique((f[:, None] + self.dflat[None]).ravel())
-        return c[self.pmask[c]]
+        c = (self.flat(ijk)[:, None] + self.dflat[None]).ravel()
+        c = c[self.pmask[c]]
+        # one of each index: the last write of its position wins (linear, where np.unique sorts)
+        pos = np.arange(len(c))
+        self._seen[c] = pos
+        return np.sort(c[self._seen[c] == pos])
 
     def covered_each(self, ijk: np.ndarray) -> list[np.ndarray]:
         """:meth:`covered` of each single voxel of ``ijk``, vectorized."""
