@@ -294,3 +294,22 @@ def test_a_robot_that_is_not_where_the_plan_left_it_is_refused(plan_file, tmp_pa
     report, _, log2 = _crash_controller_mid_plan(plan_file, tmp_path, keep_state=False)  # restarted at home
     assert report.outcome == "failed" and "not where the plan left it" in report.message
     assert _log_reached(log2) == []  # not one move from home toward the plan's next waypoint
+
+
+def test_query_ids_are_echoed_exactly_as_sent(controller):
+    ctl = controller("--time-scale", "0")
+    c = Connection.connect("127.0.0.1", ctl.port, 5.0)
+    got = {}
+    for qid in ("0001", "ab12"):
+        c.send(StringMessage(device_name=f"CMD_{qid}", string="START_UP"))
+    c.send(TransformMessage(device_name="CLB_0007", matrix=np.eye(4)))
+    c.send(TransformMessage(device_name="TGT_x9", matrix=np.eye(4)))
+    end = time.monotonic() + 3
+    while time.monotonic() < end and len(got) < 4:
+        m = c.recv(0.1)
+        if m is not None and m.device_name.startswith("ACK_"):
+            got[m.device_name] = m
+    c.close()
+    # a BRP navigation checks the acknowledgement against the query it sent, letter by letter
+    assert set(got) == {"ACK_0001", "ACK_ab12", "ACK_0007", "ACK_x9"}
+    assert got["ACK_0001"].string == "START_UP"

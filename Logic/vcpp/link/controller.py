@@ -31,7 +31,7 @@ from .. import defaults
 from ..errors import VCPPError
 from ..robot.kinematics import Robot, robot_by_name
 from .protocol import (PHASES, STATUS_CONFIG_ERROR, STATUS_NOT_READY, STATUS_OK, Connection, ConnectionLost,
-                             ack, index_of, joints_message, status)
+                             ack, index_of, joints_message, query_id, status)
 
 STREAM_PERIOD = 0.05  # s between CURRENT_POSITION / CURRENT_JOINTS while moving
 #: The navigation pings every 0.4 s: this long without a message from it while moving halts the robot.
@@ -225,7 +225,7 @@ class SimulatedController:
     def handle(self, conn: Connection, msg) -> None:
         self.log(event="received", type=msg.type_name, device=msg.device_name)
         if isinstance(msg, StringMessage):
-            n = index_of(msg.device_name, "CMD")
+            n = query_id(msg.device_name, "CMD")
             if n is not None:
                 self.command(conn, n, msg.string.strip())
             elif msg.device_name == "PLAN_ID":
@@ -235,16 +235,18 @@ class SimulatedController:
                 self.check_robot(conn, msg.string)
             return
         if isinstance(msg, TransformMessage):
-            n = index_of(msg.device_name, "CLB")
+            n = query_id(msg.device_name, "CLB")
             if n is not None:
                 self.registration = msg.matrix.copy()
                 self.send(conn, TransformMessage(device_name=f"ACK_{n}", matrix=msg.matrix))
                 self.send(conn, status("CALIBRATION", STATUS_OK))
                 return
-            i = index_of(msg.device_name, "TGT")
-            if i is not None:
-                self.tgt[i] = np.asarray(msg.matrix, float)[:3, 3].copy()
-                self.send(conn, TransformMessage(device_name=f"ACK_{i}", matrix=msg.matrix))
+            tid = query_id(msg.device_name, "TGT")
+            if tid is not None:
+                i = index_of(msg.device_name, "TGT")
+                if i is not None:
+                    self.tgt[i] = np.asarray(msg.matrix, float)[:3, 3].copy()
+                self.send(conn, TransformMessage(device_name=f"ACK_{tid}", matrix=msg.matrix))  # the ID as sent
             return
         if isinstance(msg, NDArrayMessage):
             i = index_of(msg.device_name, "JNT")
@@ -264,7 +266,7 @@ class SimulatedController:
             return
         # anything else (other types, unknown messages) is ignored, as OpenIGTLink wants
 
-    def command(self, conn: Connection, n: int, phase: str) -> None:
+    def command(self, conn: Connection, n: str, phase: str) -> None:
         self.send(conn, ack(n, phase))
         if phase not in PHASES:
             self.send(conn, status(phase[:20] or "UNKNOWN", STATUS_CONFIG_ERROR, 0, "UNKNOWN_PHASE", f"no phase {phase!r}"))

@@ -176,6 +176,13 @@ def joints_message(q: np.ndarray) -> SensorMessage:
     return SensorMessage(device_name="CURRENT_JOINTS", values=np.asarray(q, float), unit=0)
 
 
+def query_id(device: str, prefix: str) -> str | None:
+    """``0001`` from ``CMD_0001`` (any non-empty ID, letters too: BRP peers echo it exactly as sent)."""
+    if not device.startswith(prefix + "_") or len(device) == len(prefix) + 1:
+        return None
+    return device[len(prefix) + 1:]
+
+
 def index_of(device: str, prefix: str) -> int | None:
     """``7`` from ``TGT_7`` when ``prefix`` is ``TGT``; None otherwise."""
     if not device.startswith(prefix + "_"):
