@@ -161,3 +161,18 @@ def test_cli_trajectory_writes_ranking_markups_picture_and_plans(tmp_path):
     assert np.allclose(t1, summary["target_ras"])
     assert (tmp_path / "directions.png").stat().st_size > 10_000
     assert (tmp_path / "plan_1" / "plan.json").exists()
+
+
+def test_entry_region_points_are_the_candidates(tmp_path):
+    from vcpp.trajectory import search
+    from vcpp.volume.markups import write_markups
+
+    req = request_for(6)
+    e = np.asarray(req.entry_ras)
+    region = np.array([e, e + [8.0, 0, 0], e + [0, 8.0, 0]])
+    write_markups(tmp_path / "region.mrk.json", "Fiducial", region, ["a", "b", "c"], "Entry region")
+    res = search(req, target=req.target_ras, entry_region=str(tmp_path / "region.mrk.json"), tubes=["r17", "r21"])
+    assert len(res.candidates) == 6
+    got = {tuple(np.round(c.entry_ras, 6)) for c in res.candidates}
+    assert got == {tuple(np.round(p, 6)) for p in region}  # the region's points, read back through LPS
+    assert all(c.status == "ok" for c in res.candidates)

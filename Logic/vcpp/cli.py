@@ -517,25 +517,28 @@ def cmd_trajectory(args) -> int:
     if args.best < 0:
         raise VCPPError(f"--plans must be 0 or more, got {args.best}")
     target = args.target
-    entry = args.entry if args.entry is not None else (0.0, 0.0, 0.0)
     tubes = parse_tubes(args.tubes)
-    req = PlanRequest(args.input, entry, target if target != "auto" else (0.0, 0.0, 1.0),
+    # the reference trajectory: the given entry (or the centre of the entry region) to the target
+    # (or, with 'auto', to the point deepest inside the hematoma)
+    tgt = target
+    if target == "auto":
+        from .trajectory import deepest_point
+        from .volume.io import load_hematoma
+
+        tgt = tuple(deepest_point(load_hematoma(args.input, args.segment, args.label, args.voxel_size,
+                                                args.component).grid))
+    if args.entry is not None:
+        entry = args.entry
+    else:
+        from .volume.markups import read_control_points
+
+        entry = tuple(read_control_points(args.entry_region)[1].mean(axis=0))
+    req = PlanRequest(args.input, entry, tgt,
                       robot=_robot(args) if (args.tube or args.radius) else _robot_named(tubes[0]),
                       segment=args.segment, label=args.label, component=args.component, voxel_size=args.voxel_size,
                       margin_mm=args.margin, margin_method=args.margin_method, avoid=args.avoid,
                       avoid_files=args.avoid_file, clearance_mm=args.clearance,
                       aspiration_radius_mm=args.aspiration_radius)
-    if target == "auto" or args.entry is None:
-        from .volume.io import load_hematoma
-        from .trajectory import deepest_point
-
-        lv = load_hematoma(args.input, args.segment, args.label, args.voxel_size, args.component)
-        tgt = deepest_point(lv.grid) if target == "auto" else np.asarray(target)
-        if args.entry is None:  # the region's centre as the reference
-            from .volume.markups import read_control_points
-
-            entry = tuple(read_control_points(args.entry_region)[1].mean(axis=0))
-        req = replace(req, entry_ras=entry, target_ras=tuple(tgt))
     report = ProgressReporter()
     res = search(req, target, args.entry_region, args.cone, args.candidates, tubes,
                  progress=lambda d, n, w: report.update(d, n, w))
