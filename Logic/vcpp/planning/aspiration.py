@@ -14,7 +14,7 @@ reachable tip) with few waypoints:
   the margin-shrunk volume (the suction tip keeps the margin) and whose configuration is valid. Every reachable voxel is also a candidate stop of its own
   (a ball), so everything the voxel-by-voxel plan sweeps can be covered.
 * **A greedy set cover** picks the candidate that covers the most still-uncovered target
-  voxels (ties: the shorter sweep), until at most ``LEAVE_FRACTION`` (0.3 %) of the
+  voxels per waypoint it costs (a sweep two, a stop one; ties: the shorter sweep), until at most ``LEAVE_FRACTION`` (0.3 %) of the
   hematoma's voxels are left, to the sweeps of the moves in between. Greedy set cover
   is within a factor ``ln n`` of the fewest sets, needs no solver, and runs in well under a
   second here (lazy evaluation: a candidate's gain only shrinks, so it is re-evaluated only
@@ -199,14 +199,16 @@ def rotation_candidates(ws: Workspace, cand: Candidates) -> list[tuple[np.ndarra
     return out
 
 
-def greedy_cover(sets: list[np.ndarray], costs: np.ndarray, universe: np.ndarray, leave: int = 0) -> list[int]:
+def greedy_cover(sets: list[np.ndarray], costs: np.ndarray, universe: np.ndarray, leave: int = 0,
+                 weights: np.ndarray | None = None) -> list[int]:
     """Greedy set cover of ``universe`` (flat indices): the set with the most uncovered elements
-    first (ties: the smaller cost), lazily re-evaluated; stops when at most ``leave`` elements
-    are uncovered or nothing more can be covered."""
+    per unit of ``weights`` (default 1 each) first (ties: the smaller cost), lazily re-evaluated;
+    stops when at most ``leave`` elements are uncovered or nothing more can be covered."""
     need = np.zeros(int(universe.max()) + 1 if len(universe) else 1, bool)
     need[universe] = True
     members = [s[s < len(need)] for s in sets]
-    heap = [(-int(need[m].sum()), float(c), i) for i, (m, c) in enumerate(zip(members, costs))]
+    w = np.ones(len(sets)) if weights is None else np.asarray(weights, float)
+    heap = [(-int(need[m].sum()) / w[i], float(c), i) for i, (m, c) in enumerate(zip(members, costs))]
     heapq.heapify(heap)
     chosen = []
     left = int(need.sum())
@@ -215,8 +217,8 @@ def greedy_cover(sets: list[np.ndarray], costs: np.ndarray, universe: np.ndarray
         gain = int(need[members[i]].sum())
         if gain == 0:
             continue
-        if gain < -neg:  # stale: its gain shrank since it was queued
-            heapq.heappush(heap, (-gain, c, i))
+        if gain / w[i] < -neg - 1e-12:  # stale: its gain shrank since it was queued
+            heapq.heappush(heap, (-gain / w[i], c, i))
             continue
         chosen.append(i)
         need[members[i]] = False
@@ -314,7 +316,9 @@ class AspirationPlanner:
         costs = np.array([len(t) for _, t in sweeps] + [0] * len(cand), float)
         # the last few target voxels would each need a stop of their own: leave up to
         # LEAVE_FRACTION of the hematoma's voxels to the sweeps of the moves in between
-        chosen = greedy_cover(sets, costs, universe, leave=int(LEAVE_FRACTION * ws.hematoma.voxels))
+        # a sweep costs two waypoints, a stop one: cover the most voxels per waypoint
+        wp = np.array([2.0] * len(sweeps) + [1.0] * len(cand))
+        chosen = greedy_cover(sets, costs, universe, leave=int(LEAVE_FRACTION * ws.hematoma.voxels), weights=wp)
         # elements: a sweep (its two ends) or a stop at a reachable voxel (one configuration)
         elems = []
         for i in chosen:
