@@ -358,11 +358,3 @@ class PlanExecution:
                                 f"{m.status_string}")
             elif isinstance(m, SensorMessage) and m.device_name == "CURRENT_JOINTS":
                 self.current_q = np.asarray(m.values, float)
-
-
-def format_progress(ev: Progress, width: int = 30) -> str:
-    """A one-line progress bar: waypoints, coverage so far, time left."""
-    frac = ev.reached / ev.total if ev.total else 0.0
-    bar = "#" * int(frac * width) + "-" * (width - int(frac * width))
-    eta = "--:--" if not np.isfinite(ev.eta_s) else f"{int(ev.eta_s // 60):02d}:{int(ev.eta_s % 60):02d}"
-    return f"[{bar}] {ev.reached}/{ev.total} waypoints  coverage {100 * ev.coverage:5.1f} %  left {eta}"

@@ -159,8 +159,8 @@ def compute_metrics(ws: Workspace, reach: Reachability, plan: Plan, aspiration_r
     dist_r3 = tip_path_length(ws, q) if len(q) else 0.0
     swept, in_margin_swept, outside = sweep_split(ws, q, aspiration_radius)
     swept_ml = float(swept.sum() * ws.hematoma.voxel_volume_mm3 / 1000)
-    residual = ws.hematoma.volume_ml - swept_ml
-    removed_fraction = swept_ml / ws.hematoma.volume_ml if ws.hematoma.voxels else 0.0
+    result = outcome(ws.hematoma.volume_ml, swept_ml, ws.tips.volume_ml)
+    residual = result["residual_ml"]
     return {
         "coverage": len(visited_voxels) / n_h if n_h else 0.0,
         "coverage_shrunk": len(visited_voxels) / n_t if n_t else 0.0,
@@ -183,15 +183,9 @@ def compute_metrics(ws: Workspace, reach: Reachability, plan: Plan, aspiration_r
         "swept_coverage_in_margin": float(in_margin_swept.sum() / n_h) if n_h else 0.0,
         "tip_path_outside_margin_fraction": outside,
         "predicted_residual_ml": float(residual),
-        "residual_ml": float(residual),
-        "removed_ml": swept_ml,
-        "removed_fraction": float(removed_fraction),
-        "margin_loss_ml": ws.hematoma.volume_ml - ws.tips.volume_ml,
-        "meets_residual_15ml": bool(residual <= RESIDUAL_TARGET_ML),
-        "meets_reduction_70pct": bool(removed_fraction >= defaults.REDUCTION_TARGET),
+        **result,  # removed_ml, removed_fraction, residual_ml, margin_loss_ml, the two trial thresholds
         "largest_residual_pieces_ml": residual_pieces_ml(ws.hematoma, swept),
         "residual_target_ml": RESIDUAL_TARGET_ML,
-        "residual_within_target": bool(residual <= RESIDUAL_TARGET_ML),
-        "hematoma_ml": ws.hematoma.volume_ml,
+        "residual_within_target": result["meets_residual_15ml"],
         "shrunk_ml": ws.tips.volume_ml,
     }
