@@ -90,6 +90,15 @@ def deepest_point(grid) -> np.ndarray:
     return pts[int(np.argmin(np.linalg.norm(pts - grid.centroid_ras(), axis=1)))]
 
 
+def perpendicular_basis(axis: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Two unit vectors ``u, v`` with ``(u, v, axis)`` right-handed and orthonormal."""
+    axis = np.asarray(axis, float) / np.linalg.norm(axis)
+    helper = np.array([1.0, 0, 0]) if abs(axis[0]) < 0.9 else np.array([0, 1.0, 0])
+    u = np.cross(axis, helper)
+    u /= np.linalg.norm(u)
+    return u, np.cross(axis, u)
+
+
 def cone_directions(axis: np.ndarray, cone_deg: float, n: int) -> np.ndarray:
     """``n`` unit directions evenly spread (a Fibonacci spiral) over the cap within ``cone_deg`` of ``axis``;
     the first is ``axis`` itself."""
@@ -104,11 +113,7 @@ def cone_directions(axis: np.ndarray, cone_deg: float, n: int) -> np.ndarray:
     phi = k * np.pi * (3 - np.sqrt(5))
     r = np.sqrt(np.clip(1 - z * z, 0, None))
     local = np.stack([r * np.cos(phi), r * np.sin(phi), z], axis=1)
-    # rotate +z onto the axis
-    helper = np.array([1.0, 0, 0]) if abs(axis[0]) < 0.9 else np.array([0, 1.0, 0])
-    u = np.cross(axis, helper)
-    u /= np.linalg.norm(u)
-    v = np.cross(axis, u)
+    u, v = perpendicular_basis(axis)  # rotate +z onto the axis
     return local @ np.stack([u, v, axis])
 
 
@@ -198,10 +203,7 @@ def search(request: PlanRequest, target: str | Sequence[float] = "auto", entry_r
         raise VCPPError("name at least one tube with --tubes")
     scored, _ = score_candidates(request, entries, tgt, tubes, hematoma=lv, progress=progress)
     ref_axis = (tgt - ref_entry) / np.linalg.norm(tgt - ref_entry)
-    helper = np.array([1.0, 0, 0]) if abs(ref_axis[0]) < 0.9 else np.array([0, 1.0, 0])
-    u = np.cross(ref_axis, helper)
-    u /= np.linalg.norm(u)
-    v = np.cross(ref_axis, u)
+    u, v = perpendicular_basis(ref_axis)
     for c in scored:
         d = (c.target_ras - c.entry_ras) / np.linalg.norm(c.target_ras - c.entry_ras)
         c.angle_deg = float(np.degrees(np.arccos(np.clip(d @ ref_axis, -1, 1))))
