@@ -413,8 +413,7 @@ class VCPPModuleLogic(ScriptedLoadableModuleLogic):
         q = self.currentConfiguration(p) if current_q is None else current_q
         rr = replan(doc, mrml.segment_structure(p.postSegmentation, post_segment_id), q, cavity=cavity)
         if rr.status == "planned":
-            mrml.show_plan(slicer.mrmlScene, rr.result, prefix="VCPP re-plan")
-            p.plan = slicer.mrmlScene.GetFirstNodeByName(f"VCPP re-plan {rr.result.plan.params.planner} plan")
+            p.plan = mrml.show_plan(slicer.mrmlScene, rr.result, prefix="VCPP re-plan")["plan"]  # execute this next
         return rr
 
     def newCT(self, p, segment_id, post_segment_id, cavity_segment_id=None, current_q=None):
