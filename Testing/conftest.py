@@ -71,6 +71,17 @@ def phantom_paths():
 
 
 # ------------------------------------------------------------ robot link ---
+def free_port() -> int:
+    """A loopback port nothing listens on (just now)."""
+    import socket
+
+    s = socket.socket()
+    s.bind(("127.0.0.1", 0))
+    port = s.getsockname()[1]
+    s.close()
+    return port
+
+
 @pytest.fixture(scope="module")
 def plan_file(tmp_path_factory):
     """A real plan of the smallest shipped case (about 1 800 waypoints)."""

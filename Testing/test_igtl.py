@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import os
 
-import socket
 import struct
 import time
 from pathlib import Path
@@ -14,6 +13,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from conftest import free_port
 from vcpp.link.igtl import (HEADER_SIZE, CommandMessage, MessageReader, NDArrayMessage, PositionMessage,
                        ProtocolError, QueryMessage, RawMessage, SensorMessage, StatusMessage, StringMessage,
                        TransformMessage, crc64, decode_all, encode)
@@ -187,14 +187,6 @@ def test_random_bytes_raise_only_protocol_errors(data):
     except ProtocolError:
         pass
     assert reader.buffered <= 1024 + HEADER_SIZE + len(data)
-
-
-def free_port() -> int:
-    s = socket.socket()
-    s.bind(("127.0.0.1", 0))
-    port = s.getsockname()[1]
-    s.close()
-    return port
 
 
 def test_interoperates_with_pyigtl_both_ways():

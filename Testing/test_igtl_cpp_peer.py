@@ -6,7 +6,6 @@ shared byte streams cover version 2). Skipped with the reason where the library 
 from __future__ import annotations
 
 import shutil
-import socket
 import subprocess
 import time
 from pathlib import Path
@@ -14,6 +13,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from conftest import free_port
 from vcpp.link.igtl import NDArrayMessage, QueryMessage, SensorMessage, StatusMessage, StringMessage, TransformMessage
 from vcpp.link.protocol import Connection, command
 
@@ -35,17 +35,9 @@ def peer_binary(tmp_path_factory):
     return out
 
 
-def _free_port() -> int:
-    s = socket.socket()
-    s.bind(("127.0.0.1", 0))
-    port = s.getsockname()[1]
-    s.close()
-    return port
-
-
 @pytest.fixture
 def peer(peer_binary):
-    port = _free_port()
+    port = free_port()
     proc = subprocess.Popen([str(peer_binary), str(port)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     assert proc.stdout.readline().strip() == "LISTENING"
     end = time.monotonic() + 10

@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from conftest import Controller, waypoint_count
+from conftest import Controller, free_port, waypoint_count
 from vcpp import VCPPError
 from vcpp.link.igtl import StringMessage
 from vcpp.link.execution import PlanExecution
@@ -173,10 +173,7 @@ def test_header_version_2_when_asked_and_the_controller_answers_in_kind(plan_fil
 
 
 def test_no_controller_fails_fast_with_a_clear_message(plan_file):
-    s = socket.socket()
-    s.bind(("127.0.0.1", 0))
-    port = s.getsockname()[1]
-    s.close()  # nothing listens there
+    port = free_port()  # nothing listens there
     t0 = time.monotonic()
     report = PlanExecution(plan_file, port=port, connect_timeout=1.0).run()
     assert report.outcome == "failed" and "cannot reach the robot controller" in report.message

@@ -136,12 +136,11 @@ def cmd_info(args) -> int:
         "component_volumes_after_margin_ml": mr.component_volumes_ml,
         "warnings": lv.warnings + mr.warnings,
     }
-    from .planning.metrics import outcome, within_radius
+    from .planning.metrics import cleared_ml, outcome
 
     # without a trajectory: what suction at every voxel inside the margin would clear (the upper bound)
-    best = within_radius(g, mr.grid.ijk_to_ras_points(mr.grid.indices()), args.aspiration_radius) if mr.grid.voxels \
-        else np.zeros(g.shape, bool)
-    info.update(outcome(g.volume_ml, float(best.sum() * g.voxel_volume_mm3 / 1000), mr.volume_after_ml),
+    best = cleared_ml(g, mr.grid.ijk_to_ras_points(mr.grid.indices()), args.aspiration_radius)
+    info.update(outcome(g.volume_ml, best, mr.volume_after_ml),
                 outcome_basis=f"every voxel inside the margin, {args.aspiration_radius:g} mm suction (no trajectory)")
     traj = _trajectory(args, required=False)
     if traj is not None:
@@ -154,9 +153,8 @@ def cmd_info(args) -> int:
                           avoid_files=args.avoid_file, clearance_mm=args.clearance)
         prep = prepare(req, hematoma=lv)
         ws, reach = prep.workspace, prep.reach
-        tips = reach.tips_ras[reach.reachable]
-        cleared = within_radius(g, tips, args.aspiration_radius) if len(tips) else np.zeros(g.shape, bool)
-        info.update(outcome(g.volume_ml, float(cleared.sum() * g.voxel_volume_mm3 / 1000), mr.volume_after_ml),
+        cleared = cleared_ml(g, reach.tips_ras[reach.reachable], args.aspiration_radius)
+        info.update(outcome(g.volume_ml, cleared, mr.volume_after_ml),
                     outcome_basis=f"the voxels reachable from the trajectory, {args.aspiration_radius:g} mm suction")
         info["warnings"] = info["warnings"] + list(ws.axis_warnings)
         info["axis_notes"] = list(ws.axis_notes)

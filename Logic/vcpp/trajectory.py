@@ -121,7 +121,7 @@ _SHARED: dict = {}  # the inputs every candidate shares (the hematoma, its margi
 
 
 def _score_one(job: tuple[int, np.ndarray, str]) -> Candidate:
-    from .planning.metrics import within_radius
+    from .planning.metrics import cleared_ml
     from .planning.workspace import build_workspace, compute_reachability
     from .robot.entry import EntryFrame
 
@@ -134,9 +134,7 @@ def _score_one(job: tuple[int, np.ndarray, str]) -> Candidate:
         ws = build_workspace(lv.grid, margin, resolve_robot(tube), frame, request.body, obstacles)
         reach = compute_reachability(ws)
         c.reachable_voxels = int(reach.reachable_voxels)
-        tips = reach.tips_ras[reach.reachable]
-        covered = within_radius(lv.grid, tips, request.aspiration_radius_mm) if len(tips) else None
-        c.covered_ml = float(covered.sum() * lv.grid.voxel_volume_mm3 / 1000) if covered is not None else 0.0
+        c.covered_ml = cleared_ml(lv.grid, reach.tips_ras[reach.reachable], request.aspiration_radius_mm)
         c.residual_ml = lv.grid.volume_ml - c.covered_ml
     except VCPPError as exc:  # e.g. the straight part crosses a structure to avoid
         c.status, c.reason = "refused", str(exc)

@@ -245,13 +245,15 @@ class PlanExecution:
                 f"(tolerance {tol[0]:g} mm, {tol[2]:g} rad); nothing was sent. Bring the robot back to waypoint "
                 f"{self.last} along a checked path, or re-plan from where it is (vcpp replan --q=...)")
 
-    def _record_reached(self, i: int) -> None:
-        """Waypoints up to ``i`` are reached (the controller works in order): journal them."""
+    def _record_reached(self, i: int, source: str | None = None) -> None:
+        """Waypoints up to ``i`` are reached (the controller works in order): journal each one not yet
+        recorded (``source`` says who reported it when it was not seen live) and move ``last`` on."""
         if not (self.last < i < len(self.q)):
             return
         for j in range(self.last + 1, i + 1):
             if self.journal:
-                self.journal.write(event="reached", index=j, q=self.q[j].tolist(), t=time.time())
+                extra = {"source": source} if source else {}
+                self.journal.write(event="reached", index=j, q=self.q[j].tolist(), t=time.time(), **extra)
         self.last = i
 
     def _phase(self, conn: Connection, phase: str, timeout: float = 10.0) -> None:
@@ -301,11 +303,8 @@ class PlanExecution:
         controller_last = int(ka.subcode)
         if controller_last >= len(self.q):
             raise VCPPError(f"the controller reports waypoint {controller_last} reached, but the plan has {len(self.q)}")
-        for i in range(self.last + 1, controller_last + 1):
-            # reached while our link was down: the controller's word, recorded so a crash does not repeat them
-            if self.journal:
-                self.journal.write(event="reached", index=i, q=self.q[i].tolist(), t=time.time(), source="controller")
-        self.last = max(self.last, controller_last)
+        # reached while our link was down: the controller's word, recorded so a crash does not repeat them
+        self._record_reached(controller_last, source="controller")
         conn.send(joints_query())
         js = self._await(conn, lambda m: isinstance(m, SensorMessage) and m.device_name == "CURRENT_JOINTS", 5.0, "joints")
         self.current_q = np.asarray(js.values, float)
@@ -342,11 +341,9 @@ class PlanExecution:
                 for j in range(self.last + 1, i + 1):
                     if j in self._sent_at:
                         self.latencies.append(time.monotonic() - self._sent_at.pop(j))
-                    if self.journal:
-                        self.journal.write(event="reached", index=j, q=self.q[j].tolist(), t=time.time())
+                self._record_reached(i)
                 while in_flight and in_flight[0] <= i:
                     in_flight.pop(0)
-                self.last = i
                 done_now = self.last + 1 - reached_at_start
                 elapsed = time.monotonic() - t_start
                 eta = elapsed / done_now * (len(self.q) - self.last - 1) if done_now else float("nan")

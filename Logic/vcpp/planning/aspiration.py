@@ -228,11 +228,9 @@ def greedy_cover(sets: list[np.ndarray], costs: np.ndarray, universe: np.ndarray
 
 def move_tips(ws: Workspace, qa: np.ndarray, qb: np.ndarray) -> np.ndarray:
     """RAS tip samples of the synchronous move ``qa -> qb``, at most ``SAMPLE_MM`` apart."""
-    from .workspace import motion_instants
+    from .metrics import tip_path_points
 
-    n = np.maximum(motion_instants(ws.robot, qa[None], qb[None], SAMPLE_MM), 2)
-    qs, _ = ws.robot.sample_moves(qa[None], qb[None], n)
-    return transform_points(ws.robot_to_ras, ws.robot.fk(qs))
+    return transform_points(ws.robot_to_ras, tip_path_points(ws.robot, np.stack([qa, qb]), SAMPLE_MM))
 
 
 def prune_waypoints(ws: Workspace, cover: "_Cover", q: np.ndarray, tips: np.ndarray, direct: np.ndarray,

@@ -81,6 +81,14 @@ def swept_by_plan(ws: Workspace, q: np.ndarray, radius_mm: float) -> np.ndarray:
     return swept_mask(ws, transform_points(ws.robot_to_ras, pts), radius_mm)
 
 
+def cleared_ml(grid, tip_ras: np.ndarray, radius_mm: float) -> float:
+    """Volume (ml) of ``grid``'s mask within ``radius_mm`` of the RAS points: what suction at those
+    tips clears (the score of a trajectory, the predicted removal of ``vcpp info``)."""
+    if not len(tip_ras):
+        return 0.0
+    return float(within_radius(grid, tip_ras, radius_mm).sum() * grid.voxel_volume_mm3 / 1000)
+
+
 def residual_pieces_ml(hematoma, removed: np.ndarray, n: int = 3) -> list[float]:
     """The ``n`` largest connected pieces (ml) of what is left of the hematoma after ``removed``."""
     left = hematoma.mask & ~removed

@@ -56,6 +56,12 @@ def current_q_from_journal(journal: str | os.PathLike, plan: PlanDocument) -> np
     return plan.q[max(last, 0)].copy()
 
 
+def structure_on(grid: VoxelGrid, st: Structure, post_to_pre_ras: np.ndarray | None = None) -> np.ndarray:
+    """A structure (read from a file or in memory) as a mask on ``grid``, through a registration."""
+    t = np.eye(4) if post_to_pre_ras is None else np.asarray(post_to_pre_ras, float)
+    return structure_onto(st.kind, st.data, grid, np.linalg.inv(t))
+
+
 def residual_on_plan_lattice(plan: PlanDocument, post: str | os.PathLike | Structure, segment: str | None = None,
                              label: int | None = None, post_to_pre_ras: np.ndarray | None = None
                              ) -> tuple[LoadedVolume, VoxelGrid | None]:
@@ -72,7 +78,7 @@ def residual_on_plan_lattice(plan: PlanDocument, post: str | os.PathLike | Struc
     corners = corners @ t[:3, :3].T + t[:3, 3] if len(corners) else corners
     # the plan's own grid is included: the original hematoma lies in it
     grid = covering_grid(ref, np.vstack([corners, ref.ijk_to_ras_points(np.array([[0, 0, 0], np.array(ref.shape) - 1]))]))
-    mask = structure_onto(kind, data, grid, np.linalg.inv(t))
+    mask = structure_on(grid, st, post_to_pre_ras)
     original = None
     req = plan.inputs("re-planning")
     if req.input and Path(req.input).exists():
@@ -100,12 +106,6 @@ def tube_survey(request: PlanRequest, residual: LoadedVolume, tubes: list[str] |
         out.append({"tube": name, "reachable_fraction": prep.reach.fraction, "reachable_voxels": prep.reach.reachable_voxels,
                     "shrunk_voxels": prep.workspace.tips.voxels})
     return sorted(out, key=lambda d: -d["reachable_voxels"])
-
-
-def structure_on(grid: VoxelGrid, st: Structure, post_to_pre_ras: np.ndarray | None = None) -> np.ndarray:
-    """A structure (read from a file or in memory) as a mask on ``grid``, through a registration."""
-    t = np.eye(4) if post_to_pre_ras is None else np.asarray(post_to_pre_ras, float)
-    return structure_onto(st.kind, st.data, grid, np.linalg.inv(t))
 
 
 def replan(plan: PlanDocument, post: str | os.PathLike | Structure, current_q: np.ndarray, segment: str | None = None,
