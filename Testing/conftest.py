@@ -100,17 +100,17 @@ def plan_file(tmp_path_factory):
 class Controller:
     """The controller as a separate process (``python -m vcpp controller``), on a free port."""
 
-    def __init__(self, tmp: Path, *args: str):
+    def __init__(self, tmp: Path, *args: str, port: int = 0):
         self.log = tmp / f"controller-{time.monotonic_ns()}.log"
-        self.proc = subprocess.Popen([sys.executable, "-m", "vcpp", "controller", "--port", "0", "--log", str(self.log),
-                                      *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        self.proc = subprocess.Popen([sys.executable, "-m", "vcpp", "controller", "--port", str(port), "--log",
+                                      str(self.log), *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         line = self.proc.stdout.readline()
         assert "listening" in line, line + self.proc.stderr.read()
         self.port = int(line.split(":")[1].split()[0])
 
     def events(self, kind: str) -> list[dict]:
         out = []
-        for line in self.log.read_text().splitlines():
+        for line in (self.log.read_text().splitlines() if self.log.exists() else []):
             ev = json.loads(line)
             if ev["event"] == kind:
                 out.append(ev)

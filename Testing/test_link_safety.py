@@ -12,7 +12,7 @@ import time
 import numpy as np
 import pytest
 
-from conftest import waypoint_count
+from conftest import Controller, waypoint_count
 from vcpp.errors import VCPPError
 from vcpp.link.execution import PlanExecution
 from vcpp.link.igtl import NDArrayMessage, RawMessage, StatusMessage, StringMessage, TransformMessage, encode
@@ -241,59 +241,43 @@ def test_a_client_that_never_reads_does_not_freeze_the_controller(controller):
     assert any("does not read" in e.get("reason", "") for e in ctl.events("disconnected"))
 
 
-def _start_controller(port, log, state=None, time_scale="0.02"):
-    cmd = [sys.executable, "-m", "vcpp", "controller", "--port", str(port), "--time-scale", time_scale, "--log", str(log)]
-    if state:
-        cmd += ["--state", str(state)]
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    line = proc.stdout.readline()
-    assert "listening" in line, line + proc.stderr.read()
-    return proc, int(line.split(":")[1].split()[0])
-
-
-def _log_reached(*logs):
-    out = []
-    for log in logs:
-        if log.exists():
-            out += [json.loads(x)["index"] for x in log.read_text().splitlines() if '"reached"' in x]
-    return out
+def _robot_reached(*controllers) -> list[int]:
+    return [e["index"] for c in controllers for e in c.events("reached")]
 
 
 def _crash_controller_mid_plan(plan_file, tmp_path, keep_state: bool):
     """Execute; kill -9 the controller after 20 waypoints; restart it on the same port (with its
-    state file or without); return the report and the two controllers' logs."""
-    state = tmp_path / "robot-state.json" if keep_state else None
-    log1, log2 = tmp_path / "c1.log", tmp_path / "c2.log"
-    c1, port = _start_controller(0, log1, state)
-    ex = PlanExecution(plan_file, port=port, journal=tmp_path / "j.jsonl", reconnect_for_s=30).start()
+    state file or without); return the report and the two controllers."""
+    state = ["--state", str(tmp_path / "robot-state.json")] if keep_state else []
+    c1 = Controller(tmp_path, "--time-scale", "0.02", *state)
+    ex = PlanExecution(plan_file, port=c1.port, journal=tmp_path / "j.jsonl", reconnect_for_s=30).start()
     try:
         deadline = time.monotonic() + 60
-        while time.monotonic() < deadline and len(_log_reached(log1)) < 20:
+        while time.monotonic() < deadline and len(_robot_reached(c1)) < 20:
             time.sleep(0.02)
-        c1.kill()  # a crash: no goodbye, REACHED reports in flight are lost
-        c1.wait()
-        c2, _ = _start_controller(port, log2, state, time_scale="0")
+        c1.proc.kill()  # a crash: no goodbye, REACHED reports in flight are lost
+        c1.proc.wait()
+        c2 = Controller(tmp_path, "--time-scale", "0", *state, port=c1.port)
         try:
             report = ex.wait(120)
         finally:
-            c2.terminate()
-            c2.wait(10)
+            c2.close()
     finally:
         ex.stop()
-    return report, log1, log2
+    return report, c1, c2
 
 
 def test_a_controller_killed_and_restarted_mid_plan_runs_each_waypoint_once(plan_file, tmp_path):
-    report, log1, log2 = _crash_controller_mid_plan(plan_file, tmp_path, keep_state=True)
+    report, c1, c2 = _crash_controller_mid_plan(plan_file, tmp_path, keep_state=True)
     assert report.outcome == "done" and report.reconnects >= 1
     # the robot kept its joints and progress over the restart: every waypoint exactly once, in order
-    assert _log_reached(log1, log2) == list(range(waypoint_count(plan_file)))
+    assert _robot_reached(c1, c2) == list(range(waypoint_count(plan_file)))
 
 
 def test_a_robot_that_is_not_where_the_plan_left_it_is_refused(plan_file, tmp_path):
-    report, _, log2 = _crash_controller_mid_plan(plan_file, tmp_path, keep_state=False)  # restarted at home
+    report, _, c2 = _crash_controller_mid_plan(plan_file, tmp_path, keep_state=False)  # restarted at home
     assert report.outcome == "failed" and "not where the plan left it" in report.message
-    assert _log_reached(log2) == []  # not one move from home toward the plan's next waypoint
+    assert _robot_reached(c2) == []  # not one move from home toward the plan's next waypoint
 
 
 def test_query_ids_are_echoed_exactly_as_sent(controller):
