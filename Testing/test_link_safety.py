@@ -78,9 +78,20 @@ class Raw:
         self.n = 0
 
     def phase(self, name):
+        """The phase's STATUS; PLANNING and CALIBRATION have none in BRP: their ACK then."""
         self.n += 1
         self.c.send(command(self.n, name))
+        if name in ("PLANNING", "CALIBRATION"):
+            return self.ack(f"ACK_{self.n}")
         return self.status(name)
+
+    def ack(self, device, timeout=3.0):
+        end = time.monotonic() + timeout
+        while time.monotonic() < end:
+            m = self.c.recv(0.1)
+            if isinstance(m, StringMessage) and m.device_name == device:
+                return m
+        raise AssertionError(f"no STRING {device}")
 
     def status(self, device, timeout=3.0):
         end = time.monotonic() + timeout
@@ -99,13 +110,16 @@ class Raw:
 
 def _ready(port, plan_id=True):
     nav = Raw(port)
-    for p in ("START_UP", "PLANNING"):
-        assert nav.phase(p).code == 1
+    assert nav.phase("START_UP").code == 1
+    nav.phase("PLANNING")
     if plan_id:
         nav.c.send(StringMessage(device_name="PLAN_ID", string="test-plan"))
+    nav.phase("CALIBRATION")
     nav.c.send(TransformMessage(device_name="CLB_9", matrix=np.eye(4)))
-    nav.status("CALIBRATION")
-    assert nav.phase("TARGETING").code == 1 and nav.phase("MOVE_TO_TARGET").code == 1
+    assert nav.status("CALIBRATION").code == 1
+    assert nav.phase("TARGETING").code == 1
+    # joint targets are streamed in MOVE_TO_TARGET only for a navigation that said which plan they are of
+    assert nav.phase("MOVE_TO_TARGET").code == (1 if plan_id else 13)
     return nav
 
 

@@ -139,8 +139,8 @@ def test_garbage_closes_that_connection_and_the_server_keeps_serving(plan_file, 
     s.close()
     conn = Connection.connect("127.0.0.1", ctl.port)
     conn.send(StringMessage(device_name="CMD_1", string="START_UP"))
-    got = [conn.recv(2.0), conn.recv(2.0)]
-    assert got[0].device_name == "ACK_1" and got[1].device_name == "START_UP" and got[1].code == 1
+    got = [conn.recv(2.0) for _ in range(3)]
+    assert [m.device_name for m in got] == ["ACK_1", "CURRENT_STATUS", "START_UP"] and got[2].code == 1
     conn.close()
 
 
@@ -150,14 +150,15 @@ def test_emergency_latches_until_start_up(controller):
 
     def phase(n, name):
         conn.send(StringMessage(device_name=f"CMD_{n}", string=name))
-        ackm, st = conn.recv(2.0), conn.recv(2.0)
-        assert ackm.device_name == f"ACK_{n}"
+        ackm, current, st = conn.recv(2.0), conn.recv(2.0), conn.recv(2.0)
+        assert ackm.device_name == f"ACK_{n}" and current.device_name == "CURRENT_STATUS"
+        assert st.device_name == name
         return st
 
     assert phase(1, "EMERGENCY").code == 1
-    assert phase(2, "MOVE_TO_TARGET").code == 19  # not ready: latched
+    assert phase(2, "MANUAL").code == 13  # igtl STATUS_NOT_READY: latched
     assert phase(3, "START_UP").code == 1
-    assert phase(4, "MOVE_TO_TARGET").code == 1
+    assert phase(4, "MANUAL").code == 1
     conn.close()
 
 

@@ -590,7 +590,8 @@ def cmd_execute(args) -> int:
             print(f"{ev.kind}: {ev.message}", file=sys.stderr, flush=True)
 
     ex = PlanExecution(args.plan, args.host, args.port, journal=args.journal, resume=args.resume, window=args.window,
-                       connect_timeout=args.timeout, callback=show, header_version=2 if args.igtl_v2 else 1)
+                       connect_timeout=args.timeout, callback=show, header_version=2 if args.igtl_v2 else 1,
+                       protocol=args.protocol)
     interrupted = []
 
     def on_sigint(signum, frame):
@@ -647,7 +648,8 @@ def cmd_controller(args) -> int:
     from .robot.kinematics import resolve_robot
 
     robot = resolve_robot(None if args.radius else args.tube, args.radius)
-    faults = Faults(args.drop_every, args.stall_after, args.stall_seconds, args.corrupt_sent, args.refuse)
+    faults = Faults(args.drop_every, args.stall_after, args.stall_seconds, args.corrupt_sent, args.refuse,
+                    args.startup_error, args.hardware_error_after)
     run_controller(args.host, args.port, robot, args.time_scale, args.log, faults, args.state)
     return 0
 
@@ -835,6 +837,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--emergency", action="store_true", help="Ctrl-C sends EMERGENCY (latched) instead of STOP")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.add_argument("--igtl-v2", action="store_true", help="send OpenIGTLink header version 2")
+    p.add_argument("--protocol", choices=("auto", "stream", "brp"), default="auto",
+                   help="auto: the streaming extension when the controller announces it, plain BRP otherwise; "
+                   "stream: require the extension; brp: plain BRP (one TARGETING + TGT_ + MOVE_TO_TARGET per waypoint)")
     p.set_defaults(func=cmd_execute)
 
     p = command("clear-emergency", "clear a latched emergency stop (an operator's decision: check the patient and "
@@ -858,6 +863,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--stall-seconds", type=float, default=3.0, help="... for this many seconds")
     p.add_argument("--corrupt-sent", type=int, default=0, help="fault: corrupt the Nth message sent (0: none)")
     p.add_argument("--refuse", type=int, default=-1, help="fault: refuse the target with this waypoint index (-1: none)")
+    p.add_argument("--startup-error", action="store_true", help="fault: START_UP answers NOT_READY (hardware not present)")
+    p.add_argument("--hardware-error-after", type=float, default=0.0,
+                   help="fault: the actuators fail this many seconds into the first move (0: never)")
     p.set_defaults(func=cmd_controller)
 
     p = command("demo", "plan a shipped phantom with the three planners, simulate a partial procedure, compare and re-plan")

@@ -1,17 +1,16 @@
 """A simulated actuator controller: an OpenIGTLink server standing in for the robot.
 
-It speaks the protocol of :mod:`vcpp.robot_protocol`: phases with ACK and
-STATUS, registration, joint-space targets checked against the joint limits,
-actuators moving at limited velocity (``time_scale`` x the real durations; 0 =
-arrive at once), ``CURRENT_POSITION`` / ``CURRENT_JOINTS`` streamed, progress
-kept per plan id across connections. One client at a time; a newer connection
-replaces the older one (the robot follows the newest navigation link); garbage
-closes that connection and the server keeps serving. Losing the client stops
-the motion (a robot must not keep moving without its operator).
+It speaks plain BRP to any navigation (phases with ACK, CURRENT_STATUS and STATUS, registration in
+CALIBRATION, one tip target per TARGETING solved by inverse kinematics, MOVE_TO_TARGET streaming
+``CURRENT_POSITION``), and the streaming extension of :mod:`vcpp.link.protocol` to a navigation that
+asks for it (joint-space targets checked against the joint limits, progress kept per plan id across
+connections). Actuators move at limited velocity (``time_scale`` x the real durations; 0 = arrive at
+once). One navigation at a time; garbage closes that connection and the server keeps serving. Losing
+the navigation stops the motion (a robot must not keep moving without its operator).
 
-Fault injection for tests: drop the connection after every N received
-messages, stall for S seconds after N messages, corrupt a byte of the Nth sent
-message, refuse the target with a given waypoint index.
+Fault injection for tests: drop the connection after every N received messages, stall for S seconds
+after N messages, corrupt a byte of the Nth sent message, refuse the target with a given waypoint
+index, fail START_UP (hardware not present), lose the actuators S seconds into a move.
 """
 
 from __future__ import annotations
@@ -30,8 +29,9 @@ from .igtl import NDArrayMessage, QueryMessage, StringMessage, TransformMessage,
 from .. import defaults
 from ..errors import VCPPError
 from ..robot.kinematics import Robot, robot_by_name
-from .protocol import (PHASES, STATUS_CONFIG_ERROR, STATUS_NOT_READY, STATUS_OK, Connection, ConnectionLost,
-                             ack, index_of, joints_message, query_id, status)
+from .protocol import (PHASES, STATUS_CONFIG_ERROR, STATUS_HARDWARE_FAILURE, STATUS_NOT_READY, STATUS_OK,
+                       STREAM_CAPABILITY, Connection, ConnectionLost, ack, index_of, joints_message, pose_rotation,
+                       query_id, status, tip_pose)
 
 STREAM_PERIOD = 0.05  # s between CURRENT_POSITION / CURRENT_JOINTS while moving
 #: The navigation pings every 0.4 s: this long without a message from it while moving halts the robot.
@@ -47,6 +47,16 @@ class Faults:
     stall_seconds: float = 0.0  # ... for this long
     corrupt_sent: int = 0  # flip a byte in the body of the Nth message sent (1-based, once)
     refuse_index: int = -1  # refuse the target with this waypoint index
+    startup_error: bool = False  # START_UP answers NOT_READY: the robot's hardware is not there
+    hardware_error_after: float = 0.0  # the actuators fail this many seconds into the first move (once)
+
+
+@dataclass
+class Session:
+    """What one navigation connection has said about itself."""
+
+    pings: bool = False  # asked for the capabilities: a vcpp navigation, which pings; the watchdog is armed
+    stream: bool = False  # sent a PLAN_ID: joint targets are streamed in MOVE_TO_TARGET
 
 
 class SimulatedController:
@@ -75,6 +85,11 @@ class SimulatedController:
         self.phase = "START_UP"
         self.emergency = False
         self.registration = np.eye(4)
+        self.calibrated = False
+        self.ready = False  # the current phase accepted its command (targets need a ready phase)
+        self.brp_target: np.ndarray | None = None  # joints of the BRP target set in TARGETING
+        self.session = Session()
+        self._hardware_failed = False
         self.plan_id = ""
         self.progress: dict[str, int] = {}
         self.queue: list[tuple[int, np.ndarray]] = []
@@ -126,11 +141,23 @@ class SimulatedController:
                     if conn is not None:
                         self._drop(conn, f"silent for over {WATCHDOG_S:g} s, replaced by a new connection")
                     conn = Connection(sock, outbox_limit=OUTBOX_LIMIT)
+                    self.session = Session()
                     received = 0
                     stalled_until = 0.0
                     self.log(event="connected")
                     continue
-                if conn is not None and (self.motion is not None or self.queue) and \
+                if conn is not None and self.motion is not None and self._hardware_fault_due():
+                    self.halt()
+                    self._hardware_failed = True
+                    self.log(event="halt", phase=self.phase, reason="hardware failure", q=self.q.tolist())
+                    try:
+                        self.send(conn, status("MOVE_TO_TARGET", STATUS_HARDWARE_FAILURE, 0, "HARDWARE_FAILURE",
+                                               "the actuators stopped answering: robot halted; START_UP after repair"))
+                    except ConnectionLost as exc:
+                        self._drop(conn, str(exc))
+                        conn = None
+                    continue
+                if conn is not None and self.session.pings and (self.motion is not None or self.queue) and \
                         time.monotonic() - conn.last_received > WATCHDOG_S and time.monotonic() >= stalled_until:
                     # the navigation's keep-alive stopped: halt where we are and say why
                     self.halt()
@@ -215,11 +242,19 @@ class SimulatedController:
             self._corrupted = True
         conn.send_raw(data)
 
+    def pose_of(self, q: np.ndarray) -> np.ndarray:
+        """The tip pose in RAS of joints ``q`` (see :func:`vcpp.link.protocol.tip_pose`)."""
+        tip = self.registration[:3, :3] @ self.robot.fk(q) + self.registration[:3, 3]
+        return tip_pose(tip, float(q[2]), self.registration)
+
     def stream(self, conn: Connection) -> None:
-        pose = self.registration.copy()
-        pose[:3, 3] = self.registration[:3, :3] @ self.robot.fk(self.q) + self.registration[:3, 3]
-        self.send(conn, TransformMessage(device_name="CURRENT_POSITION", matrix=pose))
-        self.send(conn, joints_message(self.q))
+        self.send(conn, TransformMessage(device_name="CURRENT_POSITION", matrix=self.pose_of(self.q)))
+        if self.session.stream:  # a plain BRP navigation reads only transforms while the robot moves
+            self.send(conn, joints_message(self.q))
+
+    def _hardware_fault_due(self) -> bool:
+        f = self.faults.hardware_error_after
+        return bool(f) and not self._hardware_failed and time.monotonic() - self.motion[3] >= f  # type: ignore[index]
 
     # ------------------------------------------------------------ handling --
     def handle(self, conn: Connection, msg) -> None:
@@ -230,6 +265,7 @@ class SimulatedController:
                 self.command(conn, n, msg.string.strip())
             elif msg.device_name == "PLAN_ID":
                 self.plan_id = msg.string
+                self.session.stream = True
                 self.progress.setdefault(self.plan_id, -1)
             elif msg.device_name == "ROBOT":
                 self.check_robot(conn, msg.string)
@@ -237,16 +273,18 @@ class SimulatedController:
         if isinstance(msg, TransformMessage):
             n = query_id(msg.device_name, "CLB")
             if n is not None:
-                self.registration = msg.matrix.copy()
                 self.send(conn, TransformMessage(device_name=f"ACK_{n}", matrix=msg.matrix))
-                self.send(conn, status("CALIBRATION", STATUS_OK))
+                self.calibrate(conn, np.asarray(msg.matrix, float))
                 return
             tid = query_id(msg.device_name, "TGT")
             if tid is not None:
-                i = index_of(msg.device_name, "TGT")
-                if i is not None:
-                    self.tgt[i] = np.asarray(msg.matrix, float)[:3, 3].copy()
                 self.send(conn, TransformMessage(device_name=f"ACK_{tid}", matrix=msg.matrix))  # the ID as sent
+                if self.phase == "TARGETING":
+                    self.brp_targeting(conn, np.asarray(msg.matrix, float))
+                else:
+                    i = index_of(msg.device_name, "TGT")
+                    if i is not None:
+                        self.tgt[i] = np.asarray(msg.matrix, float)[:3, 3].copy()
             return
         if isinstance(msg, NDArrayMessage):
             i = index_of(msg.device_name, "JNT")
@@ -258,34 +296,133 @@ class SimulatedController:
                     self.target(conn, i, arr.astype(float).ravel())
             return
         if isinstance(msg, QueryMessage) and msg.prefix == "GET":
-            if msg.data_type == "STATUS":
+            if msg.data_type == "STATUS" and msg.device_name == "CURRENT_STATUS":
+                self.send(conn, status("EMERGENCY" if self.emergency else self.phase, STATUS_OK, 0, "", "current phase"))
+            elif msg.data_type == "STATUS":
                 last = self.progress.get(self.plan_id, -1)
-                self.send(conn, status("KEEPALIVE", STATUS_OK, last, self.phase, "alive"))
+                self.send(conn, status("KEEPALIVE", STATUS_OK, last, "EMERGENCY" if self.emergency else self.phase,
+                                       "alive"))
+            elif msg.data_type == "TRANSFORM":
+                self.send(conn, TransformMessage(device_name="CURRENT_POSITION", matrix=self.pose_of(self.q)))
             elif msg.data_type == "SENSOR":
                 self.send(conn, joints_message(self.q))
+            elif msg.data_type == "STRING" and msg.device_name == "CAPABILITIES":
+                self.session.pings = True
+                self.send(conn, StringMessage(device_name="CAPABILITIES", string=STREAM_CAPABILITY))
             return
         # anything else (other types, unknown messages) is ignored, as OpenIGTLink wants
 
     def command(self, conn: Connection, n: str, phase: str) -> None:
+        """A workphase command: ACK, CURRENT_STATUS naming the phase entered, then the phase's own STATUS
+        where BRP has one (PLANNING none, CALIBRATION after its CLB, MOVE_TO_TARGET on arrival)."""
         self.send(conn, ack(n, phase))
         if phase not in PHASES:
             self.send(conn, status(phase[:20] or "UNKNOWN", STATUS_CONFIG_ERROR, 0, "UNKNOWN_PHASE", f"no phase {phase!r}"))
             return
+        self.send(conn, status("CURRENT_STATUS", STATUS_OK, 0, phase, f"entered {phase}"))
+        target, self.brp_target = self.brp_target, None  # a BRP target is for the MOVE_TO_TARGET right after it
+        self.phase, self.ready = phase, False
         if phase in ("STOP", "EMERGENCY"):
             self.halt()
             self.emergency = self.emergency or phase == "EMERGENCY"
-            self.phase = phase
             self.log(event="halt", phase=phase, q=self.q.tolist())
+            self.ready = True
             self.send(conn, status(phase, STATUS_OK, 0, "", "robot halted"))
             return
         if self.emergency and phase != "START_UP":
             self.send(conn, status(phase, STATUS_NOT_READY, 0, "EMERGENCY", "emergency stop latched: START_UP first"))
             return
-        if phase == "START_UP":
-            self.emergency = False
         self.sequence_broken = False
-        self.phase = phase
-        self.send(conn, status(phase, STATUS_OK))
+        if phase == "START_UP":
+            if self.faults.startup_error:
+                self.send(conn, status(phase, STATUS_NOT_READY, 0, "NOT_READY", "robot hardware not present"))
+                return
+            self.emergency = self._hardware_failed = False
+            self.ready = True
+            self.send(conn, status(phase, STATUS_OK, 0, "", "robot ready"))
+        elif phase == "MANUAL":  # the operator moves the robot by hand: nothing moves it from here
+            self.halt()
+            self.ready = True
+            self.send(conn, status(phase, STATUS_OK, 0, "", "manual mode: targets are not taken"))
+        elif phase in ("PLANNING", "CALIBRATION"):
+            self.ready = True  # no STATUS of their own (CALIBRATION answers its CLB)
+        elif phase == "TARGETING":
+            if not self.calibrated:
+                self.send(conn, status(phase, STATUS_NOT_READY, 0, "NOT_CALIBRATED", "no valid CLB_ registration yet"))
+                return
+            self.ready = True
+            self.send(conn, status(phase, STATUS_OK, 0, "", "send a TGT_"))
+        elif phase == "MOVE_TO_TARGET":
+            if self._hardware_failed:
+                self.send(conn, status(phase, STATUS_NOT_READY, 0, "HARDWARE_FAILURE", "the actuators failed: START_UP"))
+            elif target is not None:
+                self.ready = True
+                self.queue.append((-1, target))  # the BRP target: STATUS MOVE_TO_TARGET when it is reached
+                self.advance(conn)
+            elif self.session.stream and self.calibrated:
+                self.ready = True
+                self.send(conn, status(phase, STATUS_OK, 0, "STREAMING", "ready for joint targets"))
+            else:
+                self.send(conn, status(phase, STATUS_NOT_READY, 0, "NO_TARGET",
+                                       "no target accepted in the TARGETING phase just before"))
+
+    #: A registration is a rigid transform: rotation columns orthonormal within this, last row 0 0 0 1.
+    RIGID_TOLERANCE = 1e-4
+
+    def calibrate(self, conn: Connection, m: np.ndarray) -> None:
+        """A CLB_ registration (robot frame -> RAS), in the CALIBRATION phase only, refused unless rigid."""
+        if self.phase != "CALIBRATION" or self.emergency:
+            self.send(conn, status("CALIBRATION", STATUS_NOT_READY, 0, "NOT_IN_CALIBRATION",
+                                   f"CLB_ is taken in the CALIBRATION phase; the robot is in {self.phase}"))
+            return
+        r = m[:3, :3]
+        rigid = bool(np.all(np.isfinite(m))) and np.allclose(m[3], [0, 0, 0, 1], atol=self.RIGID_TOLERANCE) and \
+            np.allclose(r.T @ r, np.eye(3), atol=self.RIGID_TOLERANCE) and np.linalg.det(r) > 0
+        if not rigid:
+            self.calibrated = False
+            self.send(conn, status("CALIBRATION", STATUS_CONFIG_ERROR, 0, "INVALID_MATRIX",
+                                   "the registration is not a rigid transform (orthonormal rotation, last row 0 0 0 1)"))
+            return
+        self.registration = m.copy()
+        self.calibrated = True
+        self.send(conn, status("CALIBRATION", STATUS_OK, 0, "", "registration set"))
+
+    def joints_for(self, pose: np.ndarray) -> tuple[np.ndarray | None, str]:
+        """Inverse kinematics of a BRP tip target: the joints (or None) and why not. The tip position decides
+        the tubes' lengths and, off the axis, the rotation; on the axis the pose's rotation does (see
+        :func:`vcpp.link.protocol.tip_pose`). A free rotation turns the short way from where it is."""
+        if pose.shape != (4, 4) or not np.all(np.isfinite(pose)):
+            return None, "the target is not a finite 4x4 transform"
+        inv = np.linalg.inv(self.registration)
+        p = inv[:3, :3] @ pose[:3, 3] + inv[:3, 3]
+        alpha_ref = pose_rotation(pose, self.registration)
+        q, reach = self.robot.ik(p, alpha_ref=self.q[2] if alpha_ref is None else alpha_ref)
+        if not bool(reach):
+            return None, (f"tip ({p[0]:.1f}, {p[1]:.1f}, {p[2]:.1f}) mm in the robot frame is outside the "
+                          f"workspace of tube {self.robot.name or self.robot.r} (joint limits)")
+        q = np.asarray(q, float)
+        if self.robot.free_rotation:
+            q[2] = self.q[2] + float(self.robot.angle_difference(self.q[2], q[2]))
+        return q, ""
+
+    def brp_targeting(self, conn: Connection, pose: np.ndarray) -> None:
+        """A BRP target in TARGETING: STATUS TARGET OK and TRANSFORM TARGET (the pose the robot will reach),
+        or code 10 when out of range."""
+        if not self.ready or self.emergency:
+            self.send(conn, status("TARGET", STATUS_NOT_READY, 0, "NOT_READY", "TARGETING was not accepted"))
+            return
+        if self.robot_checked is False:
+            self.send(conn, status("TARGET", STATUS_CONFIG_ERROR, 0, "ROBOT_MISMATCH", "the plan is for another robot"))
+            return
+        q, why = self.joints_for(pose)
+        if q is None:
+            self.log(event="refused", index=-1, reason=why)
+            self.send(conn, status("TARGET", STATUS_CONFIG_ERROR, 0, "OUT_OF_RANGE", why))
+            return
+        self.brp_target = q
+        self.log(event="target", q=q.tolist())
+        self.send(conn, status("TARGET", STATUS_OK, 0, "", "target accepted"))
+        self.send(conn, TransformMessage(device_name="TARGET", matrix=self.pose_of(q)))
 
     #: A target pose (TGT) must be the forward kinematics of its joint values (JNT) within this (mm).
     TARGET_TOLERANCE_MM = 1.0
@@ -332,11 +469,11 @@ class SimulatedController:
             self.send(conn, status("TARGET", STATUS_NOT_READY, i, "SEQUENCE_BROKEN",
                                    "an earlier target was refused: send MOVE_TO_TARGET again"))
             return
-        if self.emergency or self.phase != "MOVE_TO_TARGET":
-            self.send(conn, status("TARGET", STATUS_NOT_READY, i, "NOT_READY", f"phase is {self.phase}"))
-            return
         if not self.plan_id:
             self.refuse(conn, i, "NO_PLAN", "joint targets need the PLAN_ID of their plan first")
+            return
+        if self.emergency or self.phase != "MOVE_TO_TARGET" or not self.ready:
+            self.send(conn, status("TARGET", STATUS_NOT_READY, i, "NOT_READY", f"phase is {self.phase}"))
             return
         if self.robot_checked is False:
             self.refuse(conn, i, "ROBOT_MISMATCH", "the plan is for another robot")
@@ -423,6 +560,12 @@ class SimulatedController:
                     return
                 self.q = qb.copy()
                 self.motion = None
+                if i < 0:  # the BRP target: arrival, then where the robot is
+                    self._save_state()
+                    self.log(event="reached", index=i, q=self.q.tolist())
+                    self.send(conn, status("MOVE_TO_TARGET", STATUS_OK, 0, "", "target reached"))
+                    self.send(conn, TransformMessage(device_name="CURRENT_POSITION", matrix=self.pose_of(self.q)))
+                    continue
                 self.progress[self.plan_id] = i
                 self._save_state()
                 self.log(event="reached", index=i, q=self.q.tolist())

@@ -1,9 +1,12 @@
 """Executing a plan on the robot: exactly once, in order, stoppable, surviving dropped connections.
 
-:class:`PlanExecution` validates the plan before the first byte goes out, goes
-through the phases, sends the registration, streams waypoints with at most
-``window`` in flight, and counts a waypoint done only when the controller
-reports it reached. A keep-alive notices a silent (half-open) connection within
+:class:`PlanExecution` validates the plan before the first byte goes out, asks the
+controller whether it speaks the streaming extension, goes through the BRP phases,
+sends the registration, and then either streams joint targets with at most
+``window`` in flight (the extension) or runs one TARGETING + ``TGT_`` +
+MOVE_TO_TARGET cycle per waypoint (plain BRP, ``protocol="brp"`` or when the
+controller does not announce the extension). A waypoint counts as done only when
+the robot reports it reached. A keep-alive notices a silent (half-open) connection within
 ``silence_s``; then it reconnects with back-off, asks the controller for the
 last waypoint it reached of this plan, and resumes from the next one: none
 skipped, none sent twice after being reached. A journal (JSON lines, fsync'd)
@@ -31,8 +34,15 @@ from ..errors import VCPPError
 from .igtl import SensorMessage, StatusMessage, StringMessage, TransformMessage
 from ..plan.document import PlanDocument, load_plan
 from ..plan.journal import Journal
-from .protocol import (STATUS_OK, Connection, ConnectionLost, command, joints_query, keepalive_query,
-                             target_messages)
+from .protocol import (PHASES_WITH_STATUS, STATUS_OK, STREAM_CAPABILITY, Connection, ConnectionLost,
+                       capabilities_query, command, current_status_query, joints_query, keepalive_query,
+                       pose_rotation, position_query, target_messages, tip_pose)
+
+PROTOCOLS = ("auto", "stream", "brp")
+
+
+class _StopRequested(Exception):
+    """stop() was called while waiting for the robot (internal: run() halts the robot)."""
 
 
 @dataclass
@@ -60,6 +70,7 @@ class ExecutionReport:
     reconnects: int
     message: str = ""
     latencies_s: list[float] = field(default_factory=list)
+    protocol: str = ""  # what the link spoke last: "stream" (the extension) or "brp"
 
 
 class PlanExecution:
@@ -69,7 +80,7 @@ class PlanExecution:
                  journal: str | os.PathLike | None = None, resume: bool = False, window: int = defaults.WINDOW,
                  connect_timeout: float = defaults.CONNECT_TIMEOUT_S, silence_s: float = 1.5, keepalive_s: float = 0.4,
                  reconnect_for_s: float = 30.0, callback: Callable[[Progress], None] | None = None,
-                 header_version: int = 1):
+                 header_version: int = 1, protocol: str = "auto"):
         self.doc: PlanDocument = load_plan(plan_path)
         self.doc.check_limits()  # before the first byte is sent
         self.robot = self.doc.robot
@@ -90,6 +101,10 @@ class PlanExecution:
         if header_version not in (1, 2):
             raise VCPPError(f"OpenIGTLink header version must be 1 or 2, got {header_version}")
         self.header_version = header_version
+        if protocol not in PROTOCOLS:
+            raise VCPPError(f"protocol must be one of {', '.join(PROTOCOLS)}, got {protocol!r}")
+        self.protocol = protocol
+        self.mode = ""  # negotiated per connection: "stream" or "brp"
         self.events: "queue.Queue[Progress]" = queue.Queue()
         self.journal = Journal(journal) if journal else None
         self.last = -1
@@ -107,6 +122,7 @@ class PlanExecution:
         self._sent_at: dict[int, float] = {}
         self.latencies: list[float] = []
         self.current_q: np.ndarray | None = None
+        self.current_pose: np.ndarray | None = None
 
     # --------------------------------------------------------------- API --
     def start(self) -> "PlanExecution":
@@ -173,6 +189,9 @@ class PlanExecution:
                 try:
                     self._session(conn, t_start, reached_at_start)
                     lost_since, backoff = None, 0.1
+                except _StopRequested:
+                    outcome = "stopped"
+                    break
                 except ConnectionLost as exc:
                     conn.close()
                     conn = None
@@ -195,7 +214,7 @@ class PlanExecution:
         if self.journal:
             self.journal.write(event=outcome, last_index=self.last, message=message, t=time.time())
         self.report = ExecutionReport(outcome, self.last + 1, len(self.q), self.last, self.reconnects, message,
-                                      self.latencies)
+                                      self.latencies, self.mode)
         self._done.set()
         self._emit(self._progress(outcome, message=message or f"{self.last + 1} of {len(self.q)} waypoints executed"))
         return self.report
@@ -234,9 +253,7 @@ class PlanExecution:
         d = b - a
         d[2] = self.robot.angle_difference(a[2], b[2])
         t = float(np.clip(((q - a) @ d) / (d @ d), 0.0, 1.0)) if d @ d > 0 else 0.0
-        near = a + t * d
-        off = np.abs(q - near)
-        off[2] = abs(self.robot.angle_difference(near[2], q[2]))
+        off = self._joint_offset(q, a + t * d)
         tol = np.array(self.POSITION_TOLERANCE)
         if np.any(off > tol):
             raise VCPPError(
@@ -244,6 +261,12 @@ class PlanExecution:
                 f"{off[0]:.1f} mm, {off[1]:.1f} mm, {off[2]:.3f} rad from the plan after waypoint {self.last} "
                 f"(tolerance {tol[0]:g} mm, {tol[2]:g} rad); nothing was sent. Bring the robot back to waypoint "
                 f"{self.last} along a checked path, or re-plan from where it is (vcpp replan --q=...)")
+
+    def _joint_offset(self, q: np.ndarray, ref: np.ndarray) -> np.ndarray:
+        """|q - ref| per joint (mm, mm, rad), the rotation the short way round."""
+        off = np.abs(np.asarray(q, float) - ref)
+        off[2] = abs(self.robot.angle_difference(ref[2], q[2]))
+        return off
 
     def _record_reached(self, i: int, source: str | None = None) -> None:
         """Waypoints up to ``i`` are reached (the controller works in order): journal each one not yet
@@ -256,47 +279,182 @@ class PlanExecution:
                 self.journal.write(event="reached", index=j, q=self.q[j].tolist(), t=time.time(), **extra)
         self.last = i
 
-    def _phase(self, conn: Connection, phase: str, timeout: float = 10.0) -> None:
+    def _phase(self, conn: Connection, phase: str, timeout: float = 10.0, wait_status: bool | None = None) -> None:
+        """Command a workphase: its ACK, and its STATUS where BRP sends one (``wait_status`` overrides)."""
         self._cmd += 1
         n = self._cmd
         conn.send(command(n, phase))
-        self._await(conn, lambda m: isinstance(m, StatusMessage) and m.device_name == phase, timeout, phase)
+        self._await(conn, lambda m: isinstance(m, StringMessage) and m.device_name == f"ACK_{n}", timeout, f"{phase} (ACK)")
+        if phase in PHASES_WITH_STATUS if wait_status is None else wait_status:
+            self._await(conn, lambda m: isinstance(m, StatusMessage) and m.device_name == phase, timeout, phase)
         self._emit(self._progress("phase", message=phase))
 
     def _await(self, conn: Connection, pred, timeout: float, what: str):
+        """The first message ``pred`` accepts (a STATUS of it must be OK). Meanwhile: feedback is kept, a
+        STOP or EMERGENCY the robot reports ends the run, stop() is honoured, and in plain BRP the robot
+        is asked where it is every ``keepalive_s`` (a BRP robot answers that; it is silent otherwise)."""
         start = time.monotonic()
         deadline = start + timeout
+        last_ping = start
         while time.monotonic() < deadline:
-            m = conn.recv(0.1)
+            if self._stop.is_set():
+                raise _StopRequested()
+            if self.mode == "brp" and time.monotonic() - last_ping > self.keepalive_s:
+                conn.send(position_query())
+                last_ping = time.monotonic()
+            m = conn.recv(0.05)
             if m is None:
                 if time.monotonic() - max(start, conn.last_received) > self.silence_s:
                     raise ConnectionLost(f"no answer to {what} within {self.silence_s} s")
                 continue
             if pred(m):
                 if isinstance(m, StatusMessage) and m.code != STATUS_OK:
-                    raise VCPPError(f"the controller refused {what}: {m.error_name} {m.status_string}")
+                    raise VCPPError(f"the controller refused {what}: {m.error_name} (code {m.code}) {m.status_string}")
                 return m
+            self._feedback(m)
         raise ConnectionLost(f"no answer to {what} within {timeout} s")
 
+    def _feedback(self, m) -> None:
+        """What the robot says unasked: joints and pose kept; a halt it reports ends the run."""
+        if isinstance(m, SensorMessage) and m.device_name == "CURRENT_JOINTS":
+            self.current_q = np.asarray(m.values, float)
+        elif isinstance(m, TransformMessage) and m.device_name == "CURRENT_POSITION":
+            self.current_pose = np.asarray(m.matrix, float)
+        elif isinstance(m, StatusMessage) and m.device_name in ("STOP", "EMERGENCY"):
+            raise VCPPError(f"the controller stopped ({m.device_name}{', ' + m.error_name if m.error_name else ''}): "
+                            f"{m.status_string}")
+        elif isinstance(m, StatusMessage) and m.device_name == "MOVE_TO_TARGET" and m.code != STATUS_OK:
+            raise VCPPError(f"the robot failed while moving: {m.error_name} (code {m.code}) {m.status_string}")
+
     def _session(self, conn: Connection, t_start: float, reached_at_start: int) -> None:
-        """One connection's worth of execution; raises ConnectionLost when the link drops."""
+        """One connection's worth of execution; raises ConnectionLost when the link drops.
+
+        First the robot's phase (GET_STATUS CURRENT_STATUS, which every BRP robot answers) and, unless
+        plain BRP is asked for, whether it speaks the streaming extension (GET_STRING CAPABILITIES,
+        which a BRP robot ignores: its CURRENT_STATUS answer comes without a CAPABILITIES before it)."""
+        self.mode = ""
+        if self.protocol != "brp":
+            conn.send(capabilities_query())
+        conn.send(current_status_query())
+        caps: list[str] = []
+
+        def phase_answer(m) -> bool:
+            if isinstance(m, StringMessage) and m.device_name == "CAPABILITIES":
+                caps.extend(m.string.split())
+                return False
+            return isinstance(m, StatusMessage) and m.device_name not in ("CURRENT_STATUS", "KEEPALIVE")
+
+        st = self._await(conn, phase_answer, 5.0, "GET_STATUS CURRENT_STATUS")
         # a latched emergency stop is cleared by an operator (vcpp clear-emergency), never by resuming
-        conn.send(keepalive_query())
-        st = self._await(conn, lambda m: isinstance(m, StatusMessage) and m.device_name == "KEEPALIVE", 5.0, "KEEPALIVE")
-        if st.error_name == "EMERGENCY":
+        if st.device_name == "EMERGENCY":
             raise VCPPError("the robot's emergency stop is latched: check the patient and the robot, then clear it "
                             f"explicitly with 'vcpp clear-emergency --host {self.host} --port {self.port}'; nothing was sent")
-        for phase in ("START_UP", "PLANNING"):
-            self._phase(conn, phase)
-        conn.send(StringMessage(device_name="PLAN_ID", string=self.pid))
-        # the robot must be the one the plan is for: the controller compares the tubes and says so
-        conn.send(StringMessage(device_name="ROBOT", string=json.dumps(self.robot.to_dict())))
-        self._await(conn, lambda m: isinstance(m, StatusMessage) and m.device_name == "ROBOT", 5.0, "ROBOT")
+        if STREAM_CAPABILITY in caps:
+            self.mode = "stream"
+        elif self.protocol == "stream":
+            raise VCPPError(f"the controller at {self.host}:{self.port} does not announce the streaming extension "
+                            f"({STREAM_CAPABILITY}); use --protocol brp (or auto) for a plain BRP robot")
+        else:
+            self.mode = "brp"
+        self._emit(self._progress("phase", message=f"protocol: {'streaming extension' if self.mode == 'stream' else 'plain BRP'}"))
+        self._phase(conn, "START_UP")
+        self._phase(conn, "PLANNING")
+        if self.mode == "stream":
+            conn.send(StringMessage(device_name="PLAN_ID", string=self.pid))
+            # the robot must be the one the plan is for: the controller compares the tubes and says so
+            conn.send(StringMessage(device_name="ROBOT", string=json.dumps(self.robot.to_dict())))
+            self._await(conn, lambda m: isinstance(m, StatusMessage) and m.device_name == "ROBOT", 5.0, "ROBOT")
+        self._phase(conn, "CALIBRATION")
         self._cmd += 1
-        conn.send(TransformMessage(device_name=f"CLB_{self._cmd}", matrix=self.robot_to_ras))
+        n = self._cmd
+        conn.send(TransformMessage(device_name=f"CLB_{n}", matrix=self.robot_to_ras))
+        self._await(conn, lambda m: isinstance(m, TransformMessage) and m.device_name == f"ACK_{n}", 10.0, "CLB (ACK)")
         self._await(conn, lambda m: isinstance(m, StatusMessage) and m.device_name == "CALIBRATION", 10.0, "CALIBRATION")
+        if self.mode == "brp":
+            self._session_brp(conn, t_start, reached_at_start)
+        else:
+            self._session_stream(conn, t_start, reached_at_start)
+
+    def _reached_now(self, i: int, t_start: float, reached_at_start: int) -> None:
+        """Waypoint ``i`` reached, seen live: latency, journal, progress."""
+        for j in range(self.last + 1, i + 1):
+            if j in self._sent_at:
+                self.latencies.append(time.monotonic() - self._sent_at.pop(j))
+        self._record_reached(i)
+        done_now = self.last + 1 - reached_at_start
+        elapsed = time.monotonic() - t_start
+        eta = elapsed / done_now * (len(self.q) - self.last - 1) if done_now else float("nan")
+        self._emit(self._progress("reached", index=i, eta_s=eta, q=self.q[i].tolist()))
+
+    # ---------------------------------------------------------- plain BRP --
+    #: A BRP robot's TARGET and arrival CURRENT_POSITION must be this close to the plan's tip (mm).
+    POSE_TOLERANCE_MM = 1.0
+
+    def _joints_of_pose(self, pose: np.ndarray) -> np.ndarray | None:
+        """The joints a reported tip pose (RAS) means for this plan's robot: inverse kinematics, with the
+        rotation from the pose where the tip is on the axis (see :func:`vcpp.link.protocol.tip_pose`)."""
+        inv = np.linalg.inv(self.robot_to_ras)
+        p = inv[:3, :3] @ pose[:3, 3] + inv[:3, 3]
+        turn = pose_rotation(pose, self.robot_to_ras)
+        q, ok = self.robot.ik(p, alpha_ref=0.0 if turn is None else turn)
+        return np.asarray(q, float) if bool(ok) else None
+
+    def _check_pose(self, pose: np.ndarray, i: int, what: str) -> None:
+        """``pose`` (a BRP robot's TARGET or arrival) must be waypoint ``i``: the tip within 1 mm and, with
+        the tip on the axis where the position cannot tell it, the tube's rotation within 0.01 rad."""
+        off = float(np.linalg.norm(np.asarray(pose, float)[:3, 3] - self.tips[i]))
+        if off > self.POSE_TOLERANCE_MM:
+            raise VCPPError(f"{what} for waypoint {i} is {off:.2f} mm from the planned tip (at most "
+                            f"{self.POSE_TOLERANCE_MM:g} mm): stopping")
+        if float(self.robot.tip_offset(self.q[i])) < 1e-6:
+            turn = pose_rotation(pose, self.robot_to_ras)
+            if turn is None or abs(float(self.robot.angle_difference(self.q[i][2], turn))) > self.POSITION_TOLERANCE[2]:
+                raise VCPPError(f"{what} for waypoint {i} does not carry the planned tube rotation "
+                                f"{self.q[i][2]:.3f} rad (the tip is on the axis, where only the rotation says it): stopping")
+
+    def _session_brp(self, conn: Connection, t_start: float, reached_at_start: int) -> None:
+        """Plain BRP: where the robot is, then one TARGETING + TGT_ + MOVE_TO_TARGET cycle per waypoint."""
+        conn.send(position_query())
+        pos = self._await(conn, lambda m: isinstance(m, TransformMessage) and m.device_name == "CURRENT_POSITION", 5.0,
+                          "GET_TRANSFORM CURRENT_POSITION")
+        self.current_pose = np.asarray(pos.matrix, float)
+        q_now = self._joints_of_pose(self.current_pose)
+        if q_now is None:
+            raise VCPPError("the robot reports a position its tubes cannot reach: nothing was sent")
+        nxt = self.last + 1
+        if 0 <= nxt < len(self.q) and np.all(self._joint_offset(q_now, self.q[nxt]) <= self.POSITION_TOLERANCE) \
+                and self.last >= 0:
+            # the move to the next waypoint finished while the link was down: the robot's position says so
+            self._record_reached(nxt, source="robot position")
+        self.current_q = q_now
+        self._check_where_the_robot_is()
+        while self.last + 1 < len(self.q):
+            i = self.last + 1
+            self._phase(conn, "TARGETING")
+            pose = tip_pose(self.tips[i], float(self.q[i][2]), self.robot_to_ras)
+            conn.send(TransformMessage(device_name=f"TGT_{i}", matrix=pose))
+            self._sent_at[i] = time.monotonic()
+            self._await(conn, lambda m: isinstance(m, TransformMessage) and m.device_name == f"ACK_{i}", 10.0,
+                        f"TGT_{i} (ACK)")
+            self._await(conn, lambda m: isinstance(m, StatusMessage) and m.device_name == "TARGET", 10.0,
+                        f"waypoint {i}")
+            tgt = self._await(conn, lambda m: isinstance(m, TransformMessage) and m.device_name == "TARGET", 10.0,
+                              f"waypoint {i} (TARGET)")
+            self._check_pose(tgt.matrix, i, "the robot's TARGET")
+            self._phase(conn, "MOVE_TO_TARGET", wait_status=False)
+            move_s = float(self.robot.move_time(self.q[i - 1] if i else self.q[0], self.q[i]))
+            self._await(conn, lambda m: isinstance(m, StatusMessage) and m.device_name == "MOVE_TO_TARGET",
+                        30.0 + 5.0 * move_s, f"MOVE_TO_TARGET {i}")
+            arrived = self._await(conn, lambda m: isinstance(m, TransformMessage) and m.device_name == "CURRENT_POSITION",
+                                  5.0, f"the position after MOVE_TO_TARGET {i}")
+            self._check_pose(arrived.matrix, i, "where the robot arrived")
+            self._reached_now(i, t_start, reached_at_start)
+
+    # ------------------------------------------------ streaming extension --
+    def _session_stream(self, conn: Connection, t_start: float, reached_at_start: int) -> None:
+        """The streaming extension: joint targets with a window, REACHED reports, resume from the controller."""
         self._phase(conn, "TARGETING")
-        self._phase(conn, "MOVE_TO_TARGET")
+        self._phase(conn, "MOVE_TO_TARGET", wait_status=True)
         # where are we? the controller's progress for this plan, and the joints
         conn.send(keepalive_query())
         ka = self._await(conn, lambda m: isinstance(m, StatusMessage) and m.device_name == "KEEPALIVE", 5.0, "KEEPALIVE")
@@ -338,20 +496,10 @@ class PlanExecution:
                     raise VCPPError(f"the controller reported waypoint {i} reached, which was not sent: stopping")
                 # the controller works in order: reaching i means every earlier one in flight was reached
                 # (a report lost to a corrupted message is recovered here)
-                for j in range(self.last + 1, i + 1):
-                    if j in self._sent_at:
-                        self.latencies.append(time.monotonic() - self._sent_at.pop(j))
-                self._record_reached(i)
+                self._reached_now(i, t_start, reached_at_start)
                 while in_flight and in_flight[0] <= i:
                     in_flight.pop(0)
-                done_now = self.last + 1 - reached_at_start
-                elapsed = time.monotonic() - t_start
-                eta = elapsed / done_now * (len(self.q) - self.last - 1) if done_now else float("nan")
-                self._emit(self._progress("reached", index=i, eta_s=eta, q=self.q[i].tolist()))
             elif isinstance(m, StatusMessage) and m.device_name == "TARGET" and m.code != STATUS_OK:
                 raise VCPPError(f"the controller refused waypoint {m.subcode}: {m.error_name} {m.status_string}")
-            elif isinstance(m, StatusMessage) and m.device_name in ("STOP", "EMERGENCY"):
-                raise VCPPError(f"the controller stopped ({m.device_name}{', ' + m.error_name if m.error_name else ''}): "
-                                f"{m.status_string}")
-            elif isinstance(m, SensorMessage) and m.device_name == "CURRENT_JOINTS":
-                self.current_q = np.asarray(m.values, float)
+            else:
+                self._feedback(m)

@@ -1,19 +1,22 @@
-"""The robot protocol over OpenIGTLink (BRP conventions, joint-space targets): names and a socket wrapper.
+"""The robot protocol over OpenIGTLink: BRP as ProstateBRP robots and navigations speak it, plus a
+negotiated streaming extension for joint-space plans. Names, message builders and a socket wrapper.
 
-Written down with a sequence diagram in ``docs/robot-protocol.md``. In short:
+Written down with sequence diagrams in ``docs/robot-protocol.md``. In short, plain BRP:
 
-* phases: ``STRING(CMD_<n>, PHASE)`` -> ``STRING(ACK_<n>, PHASE)`` at once,
-  ``STATUS(PHASE, OK | error)`` when done;
-* plan identity: ``STRING(PLAN_ID, <sha256 of the plan>)`` in PLANNING; the
-  controller keeps the last reached waypoint per plan id across connections;
-* registration: ``TRANSFORM(CLB_<n>, robot->RAS)`` echoed as ``TRANSFORM(ACK_<n>)``;
-* waypoint ``i``: ``TRANSFORM(TGT_<i>, tip pose in RAS)`` echoed as
-  ``TRANSFORM(ACK_<i>)``, then ``NDARRAY(JNT_<i>, float64 [beta1 mm, beta2 mm, alpha rad])``
-  answered by ``STATUS(TARGET, OK, subcode i, "ACCEPTED")`` or an error;
-  ``STATUS(MOVE_TO_TARGET, OK, subcode i, "REACHED")`` when the robot is there;
-* feedback: ``TRANSFORM(CURRENT_POSITION)`` and ``SENSOR(CURRENT_JOINTS)`` streamed;
-* keep-alive and progress: ``GET_STATUS`` -> ``STATUS(KEEPALIVE, OK, subcode = last
-  reached index or -1, error name = phase)``; ``GET_SENSOR(CURRENT_JOINTS)`` -> the joints.
+* phases: ``STRING(CMD_<id>, PHASE)`` -> ``STRING(ACK_<id>, PHASE)``, then
+  ``STATUS(CURRENT_STATUS, OK, error name = PHASE)``, then ``STATUS(PHASE, OK | error)``
+  where the phase reports (START_UP, TARGETING, MANUAL, STOP, EMERGENCY; CALIBRATION after
+  the ``CLB_``; MOVE_TO_TARGET on arrival);
+* registration in CALIBRATION: ``TRANSFORM(CLB_<id>, robot->RAS)`` echoed as ``TRANSFORM(ACK_<id>)``;
+* one target per TARGETING: ``TRANSFORM(TGT_<id>, tip pose in RAS)`` echoed as
+  ``TRANSFORM(ACK_<id>)``, then ``STATUS(TARGET, OK | 10)`` and ``TRANSFORM(TARGET)``;
+* ``GET_STATUS(CURRENT_STATUS)`` -> ``STATUS(<phase>)``; ``GET_TRANSFORM(CURRENT_POSITION)`` ->
+  ``TRANSFORM(CURRENT_POSITION)``, which is also streamed while moving.
+
+The streaming extension, used when the controller answers ``GET_STRING(CAPABILITIES)`` with
+``STRING(CAPABILITIES, "vcpp-stream/1")``: ``PLAN_ID`` and ``ROBOT`` strings, joint targets
+``TGT_<i>`` + ``NDARRAY(JNT_<i>)`` streamed in MOVE_TO_TARGET with a window, ``STATUS(MOVE_TO_TARGET,
+OK, subcode i, "REACHED")``, ``GET_STATUS(KEEPALIVE)`` -> last reached waypoint, ``SENSOR(CURRENT_JOINTS)``.
 """
 
 from __future__ import annotations
@@ -39,10 +42,18 @@ from .igtl import (
 )
 
 PHASES = ("START_UP", "PLANNING", "CALIBRATION", "TARGETING", "MOVE_TO_TARGET", "MANUAL", "STOP", "EMERGENCY")
+# OpenIGTLink status codes (igtlStatusMessage.h)
 STATUS_OK = 1
-STATUS_CONFIG_ERROR = 10
-STATUS_NOT_READY = 19
 STATUS_UNKNOWN_ERROR = 2
+STATUS_CONFIG_ERROR = 10
+STATUS_NOT_READY = 13
+STATUS_HARDWARE_FAILURE = 18
+#: What a controller that speaks the streaming extension answers to ``GET_STRING(CAPABILITIES)``.
+STREAM_CAPABILITY = "vcpp-stream/1"
+#: Phases that answer their command with a STATUS of their own name once entered (BRP); PLANNING
+#: answers with nothing more than the ACK and CURRENT_STATUS, CALIBRATION after its ``CLB_``, and
+#: MOVE_TO_TARGET when the target is reached (or at once when it cannot move).
+PHASES_WITH_STATUS = ("START_UP", "TARGETING", "MANUAL", "STOP", "EMERGENCY")
 
 
 class ConnectionLost(Exception):
@@ -156,16 +167,50 @@ def status(device: str, code: int = STATUS_OK, subcode: int = 0, error_name: str
     return StatusMessage(device_name=device, code=code, subcode=subcode, error_name=error_name[:20], status_string=text)
 
 
-def target_messages(index: int, q: np.ndarray, tip_ras: np.ndarray, robot_to_ras: np.ndarray) -> list[Message]:
-    """The two messages of waypoint ``index``: the tip pose and the joint values."""
+def tip_pose(tip_ras: np.ndarray, alpha: float, robot_to_ras: np.ndarray) -> np.ndarray:
+    """The 4x4 pose of a target in RAS: translation the tip, rotation the robot frame turned by the
+    inner tube's rotation ``alpha`` (rad) about the insertion axis. On the axis (inner tube drawn in)
+    the position cannot say the rotation; this pose does."""
+    c, s = np.cos(alpha), np.sin(alpha)
     pose = np.array(robot_to_ras, float, copy=True)
+    pose[:3, :3] = pose[:3, :3] @ np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
     pose[:3, 3] = tip_ras
-    return [TransformMessage(device_name=f"TGT_{index}", matrix=pose),
+    return pose
+
+
+def pose_rotation(pose: np.ndarray, robot_to_ras: np.ndarray) -> float | None:
+    """The rotation (rad) about the insertion axis that ``pose`` carries (see :func:`tip_pose`), or None
+    when its rotation is not one about the robot's insertion axis."""
+    m = np.asarray(robot_to_ras, float)[:3, :3].T @ np.asarray(pose, float)[:3, :3]
+    if not np.all(np.isfinite(m)) or abs(m[2, 2] - 1.0) > 1e-3:
+        return None
+    return float(np.arctan2(m[1, 0], m[0, 0]))
+
+
+def target_messages(index: int, q: np.ndarray, tip_ras: np.ndarray, robot_to_ras: np.ndarray) -> list[Message]:
+    """The two messages of waypoint ``index`` in the streaming extension: the tip pose and the joint values."""
+    return [TransformMessage(device_name=f"TGT_{index}", matrix=tip_pose(tip_ras, float(q[2]), robot_to_ras)),
             NDArrayMessage(device_name=f"JNT_{index}", array=np.asarray(q, dtype=np.float64))]
 
 
 def keepalive_query() -> QueryMessage:
-    return QueryMessage(prefix="GET", data_type="STATUS", device_name="")
+    """The streaming extension's keep-alive, answered by STATUS(KEEPALIVE) with the last reached waypoint."""
+    return QueryMessage(prefix="GET", data_type="STATUS", device_name="KEEPALIVE")
+
+
+def current_status_query() -> QueryMessage:
+    """BRP: answered by STATUS named after the phase the robot is in."""
+    return QueryMessage(prefix="GET", data_type="STATUS", device_name="CURRENT_STATUS")
+
+
+def position_query() -> QueryMessage:
+    """BRP: answered by TRANSFORM(CURRENT_POSITION); also the keep-alive of a BRP navigation."""
+    return QueryMessage(prefix="GET", data_type="TRANSFORM", device_name="CURRENT_POSITION")
+
+
+def capabilities_query() -> QueryMessage:
+    """Asks whether the controller speaks the streaming extension; a plain BRP robot ignores it."""
+    return QueryMessage(prefix="GET", data_type="STRING", device_name="CAPABILITIES")
 
 
 def joints_query() -> QueryMessage:
