@@ -30,7 +30,7 @@ from .. import defaults
 from ..errors import VCPPError
 from ..robot.kinematics import Robot, robot_by_name
 from .protocol import (PHASES, STATUS_CONFIG_ERROR, STATUS_HARDWARE_FAILURE, STATUS_NOT_READY, STATUS_OK,
-                       STREAM_CAPABILITY, Connection, ConnectionLost, ack, index_of, joints_message, pose_rotation,
+                       STREAM_CAPABILITY, Connection, ConnectionLost, ack, index_of, joints_message, joints_of_pose,
                        query_id, status, tip_pose)
 
 STREAM_PERIOD = 0.05  # s between CURRENT_POSITION / CURRENT_JOINTS while moving
@@ -302,7 +302,7 @@ class SimulatedController:
                 last = self.progress.get(self.plan_id, -1)
                 self.send(conn, status("KEEPALIVE", STATUS_OK, last, "EMERGENCY" if self.emergency else self.phase,
                                        "alive"))
-            elif msg.data_type == "TRANSFORM":
+            elif msg.data_type in ("TRANS", "TRANSFORM"):
                 self.send(conn, TransformMessage(device_name="CURRENT_POSITION", matrix=self.pose_of(self.q)))
             elif msg.data_type == "SENSOR":
                 self.send(conn, joints_message(self.q))
@@ -387,24 +387,6 @@ class SimulatedController:
         self.calibrated = True
         self.send(conn, status("CALIBRATION", STATUS_OK, 0, "", "registration set"))
 
-    def joints_for(self, pose: np.ndarray) -> tuple[np.ndarray | None, str]:
-        """Inverse kinematics of a BRP tip target: the joints (or None) and why not. The tip position decides
-        the tubes' lengths and, off the axis, the rotation; on the axis the pose's rotation does (see
-        :func:`vcpp.link.protocol.tip_pose`). A free rotation turns the short way from where it is."""
-        if pose.shape != (4, 4) or not np.all(np.isfinite(pose)):
-            return None, "the target is not a finite 4x4 transform"
-        inv = np.linalg.inv(self.registration)
-        p = inv[:3, :3] @ pose[:3, 3] + inv[:3, 3]
-        alpha_ref = pose_rotation(pose, self.registration)
-        q, reach = self.robot.ik(p, alpha_ref=self.q[2] if alpha_ref is None else alpha_ref)
-        if not bool(reach):
-            return None, (f"tip ({p[0]:.1f}, {p[1]:.1f}, {p[2]:.1f}) mm in the robot frame is outside the "
-                          f"workspace of tube {self.robot.name or self.robot.r} (joint limits)")
-        q = np.asarray(q, float)
-        if self.robot.free_rotation:
-            q[2] = self.q[2] + float(self.robot.angle_difference(self.q[2], q[2]))
-        return q, ""
-
     def brp_targeting(self, conn: Connection, pose: np.ndarray) -> None:
         """A BRP target in TARGETING: STATUS TARGET OK and TRANSFORM TARGET (the pose the robot will reach),
         or code 10 when out of range."""
@@ -414,8 +396,13 @@ class SimulatedController:
         if self.robot_checked is False:
             self.send(conn, status("TARGET", STATUS_CONFIG_ERROR, 0, "ROBOT_MISMATCH", "the plan is for another robot"))
             return
-        q, why = self.joints_for(pose)
+        q = joints_of_pose(self.robot, pose, self.registration, float(self.q[2]))
         if q is None:
+            why = "the target is outside the workspace of tube " + (self.robot.name or f"r {self.robot.r:g}")
+            if pose.shape == (4, 4) and np.all(np.isfinite(pose)):
+                inv = np.linalg.inv(self.registration)
+                p = inv[:3, :3] @ pose[:3, 3] + inv[:3, 3]
+                why += f" (tip {p[0]:.1f}, {p[1]:.1f}, {p[2]:.1f} mm in the robot frame)"
             self.log(event="refused", index=-1, reason=why)
             self.send(conn, status("TARGET", STATUS_CONFIG_ERROR, 0, "OUT_OF_RANGE", why))
             return

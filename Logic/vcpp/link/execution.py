@@ -35,7 +35,7 @@ from .igtl import SensorMessage, StatusMessage, StringMessage, TransformMessage
 from ..plan.document import PlanDocument, load_plan
 from ..plan.journal import Journal
 from .protocol import (PHASES_WITH_STATUS, STATUS_OK, STREAM_CAPABILITY, Connection, ConnectionLost,
-                       capabilities_query, command, current_status_query, joints_query, keepalive_query,
+                       capabilities_query, command, current_status_query, joints_of_pose, joints_query, keepalive_query,
                        pose_rotation, position_query, target_messages, tip_pose)
 
 PROTOCOLS = ("auto", "stream", "brp")
@@ -186,6 +186,7 @@ class PlanExecution:
                     time.sleep(backoff)
                     backoff = min(backoff * 2, 2.0)
                     continue
+                before = self.last
                 try:
                     self._session(conn, t_start, reached_at_start)
                     lost_since, backoff = None, 0.1
@@ -196,6 +197,8 @@ class PlanExecution:
                     conn.close()
                     conn = None
                     self.reconnects += 1
+                    if self.last > before:  # the link had come back and carried waypoints: a new loss
+                        lost_since, backoff = None, 0.1
                     lost_since = lost_since or time.monotonic()
                     if time.monotonic() - lost_since > self.reconnect_for_s:
                         raise VCPPError(f"the connection to the robot was lost and did not come back ({exc})") from None
@@ -390,15 +393,6 @@ class PlanExecution:
     #: A BRP robot's TARGET and arrival CURRENT_POSITION must be this close to the plan's tip (mm).
     POSE_TOLERANCE_MM = 1.0
 
-    def _joints_of_pose(self, pose: np.ndarray) -> np.ndarray | None:
-        """The joints a reported tip pose (RAS) means for this plan's robot: inverse kinematics, with the
-        rotation from the pose where the tip is on the axis (see :func:`vcpp.link.protocol.tip_pose`)."""
-        inv = np.linalg.inv(self.robot_to_ras)
-        p = inv[:3, :3] @ pose[:3, 3] + inv[:3, 3]
-        turn = pose_rotation(pose, self.robot_to_ras)
-        q, ok = self.robot.ik(p, alpha_ref=0.0 if turn is None else turn)
-        return np.asarray(q, float) if bool(ok) else None
-
     def _check_pose(self, pose: np.ndarray, i: int, what: str) -> None:
         """``pose`` (a BRP robot's TARGET or arrival) must be waypoint ``i``: the tip within 1 mm and, with
         the tip on the axis where the position cannot tell it, the tube's rotation within 0.01 rad."""
@@ -418,7 +412,8 @@ class PlanExecution:
         pos = self._await(conn, lambda m: isinstance(m, TransformMessage) and m.device_name == "CURRENT_POSITION", 5.0,
                           "GET_TRANSFORM CURRENT_POSITION")
         self.current_pose = np.asarray(pos.matrix, float)
-        q_now = self._joints_of_pose(self.current_pose)
+        q_now = joints_of_pose(self.robot, self.current_pose, self.robot_to_ras,
+                               float(self.q[self.last][2]) if self.last >= 0 else 0.0)
         if q_now is None:
             raise VCPPError("the robot reports a position its tubes cannot reach: nothing was sent")
         nxt = self.last + 1

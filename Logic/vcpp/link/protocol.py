@@ -187,6 +187,40 @@ def pose_rotation(pose: np.ndarray, robot_to_ras: np.ndarray) -> float | None:
     return float(np.arctan2(m[1, 0], m[0, 0]))
 
 
+#: OpenIGTLink sends transforms as float32: a pose over the wire is off by up to ~1e-5 mm. Positions
+#: this close to the insertion axis are on it, and joint limits hold within this (mm).
+WIRE_TOLERANCE_MM = 1e-3
+
+
+def joints_of_pose(robot, pose: np.ndarray, robot_to_ras: np.ndarray, alpha_now: float) -> np.ndarray | None:
+    """The joints that put the tip at ``pose`` (RAS, see :func:`tip_pose`), or None outside the workspace.
+
+    Inverse kinematics of the tip position; the rotation comes from the position off the axis and from
+    the pose's rotation on it (``alpha_now`` when the pose has none). A free rotation turns the short
+    way from ``alpha_now``. Lengths within :data:`WIRE_TOLERANCE_MM` of a limit are put on it."""
+    pose = np.asarray(pose, float)
+    if pose.shape != (4, 4) or not np.all(np.isfinite(pose)):
+        return None
+    inv = np.linalg.inv(robot_to_ras)
+    p = inv[:3, :3] @ pose[:3, 3] + inv[:3, 3]
+    if np.hypot(p[0], p[1]) < WIRE_TOLERANCE_MM:
+        p[:2] = 0.0
+    turn = pose_rotation(pose, robot_to_ras)
+    q, _ = robot.ik(p, alpha_ref=alpha_now if turn is None else turn)
+    if not np.all(np.isfinite(q)):
+        return None
+    l1, l2 = (float(v) for v in robot.lengths(q))
+    tol = WIRE_TOLERANCE_MM
+    if not (-tol <= l1 <= robot.Ls2 + tol and -tol <= l2 <= robot.Lc + tol):
+        return None
+    q = robot.config(min(max(l1, 0.0), robot.Ls2), min(max(l2, 0.0), robot.Lc), float(q[2]))
+    if robot.free_rotation:
+        q[2] = alpha_now + float(robot.angle_difference(alpha_now, q[2]))
+    elif not bool(robot.within_limits(q)):
+        return None
+    return q
+
+
 def target_messages(index: int, q: np.ndarray, tip_ras: np.ndarray, robot_to_ras: np.ndarray) -> list[Message]:
     """The two messages of waypoint ``index`` in the streaming extension: the tip pose and the joint values."""
     return [TransformMessage(device_name=f"TGT_{index}", matrix=tip_pose(tip_ras, float(q[2]), robot_to_ras)),
@@ -204,8 +238,9 @@ def current_status_query() -> QueryMessage:
 
 
 def position_query() -> QueryMessage:
-    """BRP: answered by TRANSFORM(CURRENT_POSITION); also the keep-alive of a BRP navigation."""
-    return QueryMessage(prefix="GET", data_type="TRANSFORM", device_name="CURRENT_POSITION")
+    """BRP: answered by TRANSFORM(CURRENT_POSITION); also the keep-alive of a BRP navigation. The type is
+    ``GET_TRANS`` as the OpenIGTLink library names it (the type field has 12 bytes)."""
+    return QueryMessage(prefix="GET", data_type="TRANS", device_name="CURRENT_POSITION")
 
 
 def capabilities_query() -> QueryMessage:
