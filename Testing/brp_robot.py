@@ -16,7 +16,6 @@ import argparse
 import json
 import socket
 import sys
-import time
 
 import numpy as np
 
@@ -97,7 +96,6 @@ class BRPRobot:
                 on_the_way = start.copy()
                 on_the_way[:3, 3] = (1 - f) * start[:3, 3] + f * target[:3, 3]
                 conn.send(TransformMessage(device_name="CURRENT_POSITION", matrix=on_the_way))
-                time.sleep(0.005)
                 if k == self.hardware_error_at:
                     self.pose = on_the_way
                     self.status(conn, phase, 18, "HARDWARE_FAILURE")
