@@ -21,18 +21,22 @@ SOURCE = Path(__file__).resolve().parent / "cpp" / "igtl_peer.cxx"
 INCLUDE = Path("/usr/include/openigtlink")
 
 
-@pytest.fixture(scope="module")
-def peer_binary(tmp_path_factory):
+def _build(source: Path, tmp_path_factory) -> Path:
     if shutil.which("g++") is None:
         pytest.skip("g++ is not installed")
     if not (INCLUDE / "igtlStringMessage.h").exists():
         pytest.skip("the OpenIGTLink C++ library is not installed (apt-get install libopenigtlink-dev)")
-    out = tmp_path_factory.mktemp("cpp") / "igtl_peer"
-    r = subprocess.run(["g++", "-O1", "-std=c++11", f"-I{INCLUDE}", str(SOURCE), "-o", str(out), "-lOpenIGTLink"],
+    out = tmp_path_factory.mktemp("cpp") / source.stem
+    r = subprocess.run(["g++", "-O1", "-std=c++11", f"-I{INCLUDE}", str(source), "-o", str(out), "-lOpenIGTLink"],
                        capture_output=True, text=True)
     if r.returncode != 0:
         pytest.skip(f"the C++ peer does not build here: {r.stderr[-300:]}")
     return out
+
+
+@pytest.fixture(scope="module")
+def peer_binary(tmp_path_factory):
+    return _build(SOURCE, tmp_path_factory)
 
 
 @pytest.fixture
@@ -115,3 +119,19 @@ def test_a_corrupted_body_is_caught_by_the_cpp_crc_check(peer):
     assert _answer(conn, "ECHO_AFTER").string == "ok"
     conn.close()
     assert "CRC_ERROR STRING PLAN_ID" in proc.stdout.read()
+
+
+def test_a_brp_navigation_on_the_cpp_library_runs_normal_operation_against_the_controller(controller,
+                                                                                       tmp_path_factory):
+    """The library's own messages (STRING encoding 3, GET_STATUS, GET_TRANS, float32 transforms) through
+    the BRP phases against `vcpp controller`: the C++ side checks every answer in order."""
+    nav = _build(SOURCE.with_name("brp_navigation.cxx"), tmp_path_factory)
+    ctl = controller("--time-scale", "0.05")
+    # a tip the r17 tubes reach: l1 = 20 mm, l2 = 10 mm, alpha = 0.7 rad, by the constant-curvature formula
+    r, l1, l2, a = 17.0, 20.0, 10.0, 0.7
+    d = r * (1 - np.cos(l2 / r))
+    tip = (np.sin(a) * d, -np.cos(a) * d, l1 + r * np.sin(l2 / r))
+    run = subprocess.run([str(nav), str(ctl.port), *(f"{v:.6f}" for v in tip)], capture_output=True, text=True,
+                         timeout=60)
+    assert run.returncode == 0 and run.stdout.startswith("OK"), run.stdout + run.stderr
+    assert int(run.stdout.split()[1]) >= 3  # positions streamed on the way (0.4 s of motion)
