@@ -124,18 +124,45 @@ class Controller:
             self.proc.kill()
 
 
-@pytest.fixture
-def controller(tmp_path):
-    made = []
+class BRPRobotProcess:
+    """A plain BRP robot (``Testing/brp_robot.py``) as a separate process; what it received is logged."""
 
-    def make(*args):
-        c = Controller(tmp_path, *args)
-        made.append(c)
-        return c
+    def __init__(self, tmp: Path, *args: str):
+        self.log = tmp / f"brp-robot-{time.monotonic_ns()}.jsonl"
+        self.proc = subprocess.Popen([sys.executable, str(Path(__file__).with_name("brp_robot.py")), "--log",
+                                      str(self.log), *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        line = self.proc.stdout.readline()
+        assert "listening" in line, line + self.proc.stderr.read()
+        self.port = int(line.rsplit(":", 1)[1])
 
-    yield make
-    for c in made:
-        c.close()
+    def received(self) -> list[dict]:
+        return [json.loads(x) for x in self.log.read_text().splitlines()] if self.log.exists() else []
+
+    def close(self) -> None:
+        self.proc.kill()
+        self.proc.wait()
+
+
+def _process_fixture(kind):
+    """A fixture that starts ``kind(tmp_path, *args)`` processes on demand and closes them afterwards."""
+
+    @pytest.fixture
+    def fixture(tmp_path):
+        made = []
+
+        def make(*args):
+            made.append(kind(tmp_path, *args))
+            return made[-1]
+
+        yield make
+        for proc in made:
+            proc.close()
+
+    return fixture
+
+
+controller = _process_fixture(Controller)
+brp_robot = _process_fixture(BRPRobotProcess)
 
 
 def waypoint_count(plan_file) -> int:

@@ -11,10 +11,7 @@ from __future__ import annotations
 
 import json
 import math
-import subprocess
-import sys
 import time
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -84,11 +81,14 @@ class Navigation:
     def send_transform(self, name: str, matrix: np.ndarray) -> None:
         self.c.send(TransformMessage(device_name=name, matrix=matrix))
 
-    def up_to_targeting(self, reg: np.ndarray) -> None:
+    def up_to_calibration(self) -> None:
         self.command("0001", "START_UP")
         self.status("START_UP", 1)
         self.command("0002", "PLANNING")
         self.command("0003", "CALIBRATION")
+
+    def up_to_targeting(self, reg: np.ndarray) -> None:
+        self.up_to_calibration()
         self.send_transform("CLB_0004", reg)
         self.transform("ACK_0004", reg)
         self.status("CALIBRATION", 1)
@@ -106,26 +106,35 @@ class Navigation:
         return self.transform("CURRENT_POSITION").matrix
 
 
+def _positions_then(nav: Navigation, timeout: float = 10.0):
+    """CURRENT_POSITION transforms while the robot moves: how many, and the first other message."""
+    updates = 0
+    while True:
+        m = nav.next(timeout)
+        if not (isinstance(m, TransformMessage) and m.device_name == "CURRENT_POSITION"):
+            return updates, m
+        updates += 1
+
+
 def _move(nav: Navigation) -> tuple[int, TransformMessage]:
     """MOVE_TO_TARGET: positions on the way, then STATUS MOVE_TO_TARGET OK and the position."""
     nav.command("0007", "MOVE_TO_TARGET")
-    updates = 0
-    while True:
-        m = nav.next(10.0)
-        if isinstance(m, TransformMessage):
-            assert m.device_name == "CURRENT_POSITION"
-            updates += 1
-            continue
-        assert isinstance(m, StatusMessage) and m.device_name == "MOVE_TO_TARGET" and m.code == 1, m
-        return updates, nav.transform("CURRENT_POSITION")
+    updates, m = _positions_then(nav)
+    assert isinstance(m, StatusMessage) and m.device_name == "MOVE_TO_TARGET" and m.code == 1, m
+    return updates, nav.transform("CURRENT_POSITION")
 
 
-def test_1_normal_operation(controller):
-    ctl = controller("--time-scale", "0.05")
-    nav, reg = Navigation(ctl.port), registration()
+def _targeted(controller, *args: str) -> tuple[Navigation, np.ndarray]:
+    """A controller process with ``args``, taken through the phases to an accepted target."""
+    nav, reg = Navigation(controller(*args).port), registration()
     target = pose_at(reg, reachable_tip())
     nav.up_to_targeting(reg)
     nav.target(target)
+    return nav, target
+
+
+def test_1_normal_operation(controller):
+    nav, target = _targeted(controller, "--time-scale", "0.05")
     updates, arrived = _move(nav)
     assert updates >= 3  # 20 mm at 2.5 mm/s x 0.05 = 0.4 s, streamed every 50 ms
     assert np.allclose(arrived.matrix[:3, 3], target[:3, 3], atol=1e-4)  # IK then FK: where it was sent
@@ -148,10 +157,7 @@ def test_2_start_up_error(controller):
 
 def test_3_calibration_error(controller):
     nav = Navigation(controller().port)
-    nav.command("0001", "START_UP")
-    nav.status("START_UP", 1)
-    nav.command("0002", "PLANNING")
-    nav.command("0003", "CALIBRATION")
+    nav.up_to_calibration()
     ones = np.ones((4, 4))  # not a rigid transform
     nav.send_transform("CLB_0004", ones)
     nav.transform("ACK_0004", ones)
@@ -162,10 +168,7 @@ def test_3_calibration_error(controller):
 
 def test_4_targeting_without_calibration(controller):
     nav = Navigation(controller().port)
-    nav.command("0001", "START_UP")
-    nav.status("START_UP", 1)
-    nav.command("0002", "PLANNING")
-    nav.command("0003", "CALIBRATION")
+    nav.up_to_calibration()
     nav.command("0005", "TARGETING")
     nav.status("TARGETING", 13)
 
@@ -184,11 +187,7 @@ def test_5_out_of_range(controller):
 
 @pytest.mark.parametrize("halt", ["STOP", "EMERGENCY"])
 def test_6_7_stop_and_emergency_while_moving(controller, halt):
-    ctl = controller("--time-scale", "0.2")  # the move takes 1.6 s
-    nav, reg = Navigation(ctl.port), registration()
-    target = pose_at(reg, reachable_tip())
-    nav.up_to_targeting(reg)
-    nav.target(target)
+    nav, target = _targeted(controller, "--time-scale", "0.2")  # the move takes 1.6 s
     nav.command("0007", "MOVE_TO_TARGET")
     for _ in range(6):
         nav.transform("CURRENT_POSITION")
@@ -219,11 +218,7 @@ def test_8_move_to_target_without_target(controller):
 
 
 def test_9_accidental_move_command_in_manual_mode(controller):
-    ctl = controller("--time-scale", "0.05")
-    nav, reg = Navigation(ctl.port), registration()
-    target = pose_at(reg, reachable_tip())
-    nav.up_to_targeting(reg)
-    nav.target(target)
+    nav, target = _targeted(controller, "--time-scale", "0.05")
     _move(nav)
     nav.command("0008", "MANUAL")
     nav.status("MANUAL", 1)
@@ -234,17 +229,9 @@ def test_9_accidental_move_command_in_manual_mode(controller):
 
 
 def test_10_hardware_error_during_operation(controller):
-    ctl = controller("--time-scale", "0.2", "--hardware-error-after", "0.3")
-    nav, reg = Navigation(ctl.port), registration()
-    target = pose_at(reg, reachable_tip())
-    nav.up_to_targeting(reg)
-    nav.target(target)
+    nav, target = _targeted(controller, "--time-scale", "0.2", "--hardware-error-after", "0.3")
     nav.command("0007", "MOVE_TO_TARGET")
-    while True:
-        m = nav.next(5.0)
-        if isinstance(m, TransformMessage):
-            continue
-        break
+    _, m = _positions_then(nav)
     assert isinstance(m, StatusMessage) and m.device_name == "MOVE_TO_TARGET" and m.code == 18  # HARDWARE_FAILURE
     first = nav.position()
     time.sleep(0.3)
@@ -267,37 +254,6 @@ def test_a_tube_rotation_on_the_axis_is_taken_from_the_pose(controller):
 
 
 # ------------------------------------------------------------ navigation side ---
-class BRPRobotProcess:
-    def __init__(self, tmp: Path, *args: str):
-        self.log = tmp / f"brp-robot-{time.monotonic_ns()}.jsonl"
-        self.proc = subprocess.Popen([sys.executable, str(Path(__file__).with_name("brp_robot.py")), "--log",
-                                      str(self.log), *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-        line = self.proc.stdout.readline()
-        assert "listening" in line, line + self.proc.stderr.read()
-        self.port = int(line.rsplit(":", 1)[1])
-
-    def received(self) -> list[dict]:
-        return [json.loads(x) for x in self.log.read_text().splitlines()] if self.log.exists() else []
-
-    def close(self) -> None:
-        self.proc.kill()
-        self.proc.wait()
-
-
-@pytest.fixture
-def brp_robot(tmp_path):
-    made = []
-
-    def make(*args):
-        r = BRPRobotProcess(tmp_path, *args)
-        made.append(r)
-        return r
-
-    yield make
-    for r in made:
-        r.close()
-
-
 BRP_MESSAGES = {("STRING", "CMD_"), ("TRANSFORM", "CLB_"), ("TRANSFORM", "TGT_"), ("GET_STATUS", "CURRENT_STATUS"),
                 ("GET_TRANS", "CURRENT_POSITION")}
 
