@@ -84,6 +84,7 @@ class VCPPParameterNode:
     seed: int = defaults.SEED
     host: str = defaults.HOST
     port: Annotated[int, WithinRange(1, 65535)] = defaults.PORT
+    protocol: Annotated[str, Choice(["auto", "stream", "brp"])] = "auto"
 
 
 class VCPPModuleWidget(ScriptedLoadableModuleWidget, VTKObservationMixin):
@@ -375,7 +376,7 @@ class VCPPModuleLogic(ScriptedLoadableModuleLogic):
         journal = self.journalPath(p)
         if os.path.exists(journal) and not resume:
             os.remove(journal)
-        return PlanExecution(plan_path, p.host, p.port, journal=journal, resume=resume).start()
+        return PlanExecution(plan_path, p.host, p.port, journal=journal, resume=resume, protocol=p.protocol).start()
 
     def currentConfiguration(self, p):
         """Where the robot is: the last waypoint the journal of the chosen plan records (its start if none)."""

@@ -612,8 +612,9 @@ def cmd_execute(args) -> int:
         signal.signal(signal.SIGINT, previous)
     bar.close()
     r = ex.report
+    link = {"stream": "streaming extension", "brp": "plain BRP"}.get(r.protocol, "no session")
     print(f"{r.outcome}: {r.reached} of {r.total} waypoints executed (last index {r.last_index}), "
-          f"{r.reconnects} reconnection(s){': ' + r.message if r.message else ''}")
+          f"{r.reconnects} reconnection(s), {link}{': ' + r.message if r.message else ''}")
     if interrupted or r.outcome == "stopped":
         return 130
     return 0 if r.outcome == "done" else 3
