@@ -5,7 +5,8 @@
 Prints the machine, messages per second for encode and decode of the message
 types the robot link uses, then waypoints per second and the latency from
 sending a waypoint to its REACHED report (p50 / p99) with the controller as a
-separate process at time scale 0, on loopback.
+separate process at time scale 0, on loopback: streamed (the extension) with 1, 8
+and 32 in flight, and in plain BRP (TARGETING + TGT_ + MOVE_TO_TARGET per waypoint).
 """
 
 from __future__ import annotations
@@ -67,13 +68,13 @@ def main() -> None:
     tmp = Path(tempfile.mkdtemp())
     plan = tmp / "plan.json"
     synthetic_plan(plan)
-    for window in (1, 8, 32):
+    for protocol, window in (("stream", 1), ("stream", 8), ("stream", 32), ("brp", 1)):
         # a fresh controller each time: it remembers how far a plan got
         proc = subprocess.Popen([sys.executable, "-m", "vcpp", "controller", "--port", "0", "--time-scale", "0"],
                                 stdout=subprocess.PIPE, text=True)
         port = int(proc.stdout.readline().split(":")[1].split()[0])
         try:
-            ex = PlanExecution(plan, port=port, window=window)
+            ex = PlanExecution(plan, port=port, window=window, protocol=protocol)
             t0 = time.perf_counter()
             rep = ex.run()
             dt = time.perf_counter() - t0
@@ -81,7 +82,8 @@ def main() -> None:
             proc.terminate()
             proc.wait()
         lat = np.array(rep.latencies_s) * 1000
-        print(f"30000 waypoints, window {window:>2}: {rep.outcome}, {rep.reached / dt:7.0f} waypoints/s, "
+        how = f"streamed, window {window:>2}" if protocol == "stream" else "plain BRP (a cycle each)"
+        print(f"30000 waypoints, {how:<25}: {rep.outcome}, {rep.reached / dt:7.0f} waypoints/s, "
               f"send -> reached latency p50 {np.percentile(lat, 50):.2f} ms, p99 {np.percentile(lat, 99):.2f} ms")
 
 
