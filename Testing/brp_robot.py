@@ -53,7 +53,8 @@ class BRPRobot:
 
     def handle(self, conn: Connection, m) -> None:
         self.log.write(json.dumps({"type": m.type_name, "device": m.device_name,
-                                   "string": getattr(m, "string", None)}) + "\n")
+                                   "string": getattr(m, "string", None), "encoding": getattr(m, "encoding", None)})
+                       + "\n")
         self.log.flush()
         if isinstance(m, StringMessage) and m.device_name.startswith("CMD_"):
             qid = m.device_name[4:]

@@ -270,7 +270,8 @@ def test_execute_drives_a_plain_brp_robot_with_brp_messages_only(plan_file, brp_
     assert report.outcome == "done" and report.reached == n and report.protocol == "brp", report
     got = robot.received()
     # the one non-BRP message: the question whether it speaks the extension, which it ignored
-    assert [m for m in got if not _is_brp(m)] == [{"type": "GET_STRING", "device": "CAPABILITIES", "string": None}]
+    assert [(m["type"], m["device"]) for m in got if not _is_brp(m)] == [("GET_STRING", "CAPABILITIES")]
+    assert {m["encoding"] for m in got if m["type"] == "STRING"} == {3}  # US-ASCII, as BRP robots require
     phases = [m["string"] for m in got if m["type"] == "STRING"]
     assert phases == ["START_UP", "PLANNING", "CALIBRATION"] + ["TARGETING", "MOVE_TO_TARGET"] * n
     tgts = [int(m["device"][4:]) for m in got if m["device"].startswith("TGT_")]
