@@ -311,3 +311,17 @@ def test_query_ids_are_echoed_exactly_as_sent(controller):
     # a BRP navigation checks the acknowledgement against the query it sent, letter by letter
     assert set(got) == {"ACK_0001", "ACK_ab12", "ACK_0007", "ACK_x9"}
     assert got["ACK_0001"].string == "START_UP"
+
+
+def test_a_second_navigation_waits_for_the_robot_and_gives_up_saying_why(plan_file, controller):
+    ctl = controller("--time-scale", "0.02")
+    first = PlanExecution(plan_file, port=ctl.port).start()
+    try:
+        time.sleep(1.0)
+        second = PlanExecution(plan_file, port=ctl.port, reconnect_for_s=2.0).run()
+        # BUSY is retried (it may be our own half-open link) until the reconnect budget is spent
+        assert second.outcome == "failed" and "serves another navigation" in second.message
+        assert second.reconnects >= 2 and second.reached == 0
+    finally:
+        first.stop()
+    assert first.wait(20).outcome == "stopped" and first.report.reconnects == 0

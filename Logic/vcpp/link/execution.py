@@ -323,6 +323,9 @@ class PlanExecution:
             self.current_q = np.asarray(m.values, float)
         elif isinstance(m, TransformMessage) and m.device_name == "CURRENT_POSITION":
             self.current_pose = np.asarray(m.matrix, float)
+        elif isinstance(m, StatusMessage) and m.device_name == "BUSY":
+            # another navigation holds the robot (or our own half-open link, until the controller drops it)
+            raise ConnectionLost(f"the controller serves another navigation: {m.status_string}")
         elif isinstance(m, StatusMessage) and m.device_name in ("STOP", "EMERGENCY"):
             raise VCPPError(f"the controller stopped ({m.device_name}{', ' + m.error_name if m.error_name else ''}): "
                             f"{m.status_string}")
@@ -345,7 +348,7 @@ class PlanExecution:
             if isinstance(m, StringMessage) and m.device_name == "CAPABILITIES":
                 caps.extend(m.string.split())
                 return False
-            return isinstance(m, StatusMessage) and m.device_name not in ("CURRENT_STATUS", "KEEPALIVE")
+            return isinstance(m, StatusMessage) and m.device_name not in ("CURRENT_STATUS", "KEEPALIVE", "BUSY")
 
         st = self._await(conn, phase_answer, 5.0, "GET_STATUS CURRENT_STATUS")
         # a latched emergency stop is cleared by an operator (vcpp clear-emergency), never by resuming
