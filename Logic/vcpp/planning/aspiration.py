@@ -114,8 +114,32 @@ class _Cover:
         return [row[k] for row, k in zip(c, keep)]
 
 
+def _valid_runs(ws: Workspace, q: np.ndarray) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Runs of at least two consecutive samples of each row of ``q`` (rows, samples, 3) whose tip is in
+    the margin-shrunk volume and whose configuration is valid: ``(q_samples, tips_ras)`` each."""
+    robot = ws.robot
+    rows, n_s = q.shape[:2]
+    flat = q.reshape(-1, 3)
+    tips = transform_points(ws.robot_to_ras, robot.fk(flat))
+    ijk = np.rint(tips @ ws.tips.ras_to_ijk[:3, :3].T + ws.tips.ras_to_ijk[:3, 3]).astype(np.int64)
+    in_grid = np.all((ijk >= 0) & (ijk < np.array(ws.tips.shape)), axis=1)
+    ok = np.zeros(len(flat), bool)
+    ok[in_grid] = ws.tips.mask[tuple(ijk[in_grid].T)]
+    ok[ok] = ws.valid(flat[ok])
+    ok = ok.reshape(rows, n_s)
+    tips = tips.reshape(rows, n_s, 3)
+    out = []
+    for p in np.nonzero(ok.any(axis=1))[0]:
+        edges = np.diff(np.concatenate([[0], ok[p].astype(np.int8), [0]]))
+        for s, e in zip(np.nonzero(edges == 1)[0], np.nonzero(edges == -1)[0]):
+            if e - s >= 2:
+                out.append((q[p, s:e], tips[p, s:e]))
+    return out
+
+
 def sweep_candidates(ws: Workspace, cand: Candidates) -> list[tuple[np.ndarray, np.ndarray]]:
-    """Candidate sweeps ``(q_samples (m, 3), tips_ras (m, 3))``, from the shorter to the longer end."""
+    """Candidate sweeps ``(q_samples (m, 3), tips_ras (m, 3))`` along the tube's curve, from the shorter
+    to the longer end."""
     robot = ws.robot
     if not len(cand):
         return []
@@ -127,32 +151,32 @@ def sweep_candidates(ws: Workspace, cand: Candidates) -> list[tuple[np.ndarray, 
     cell = np.stack([np.round(cand.q[:, 1] / (LATTICE * vs)), np.round(cand.q[:, 2] / (LATTICE * d_alpha))], axis=1)
     _, first = np.unique(cell, axis=0, return_index=True)
     pairs = cand.q[np.sort(first)][:, 1:3]
-    n_s = int(np.ceil(robot.Lc / SAMPLE_MM)) + 1
-    l2 = np.linspace(0.0, robot.Lc, n_s)
+    l2 = np.linspace(0.0, robot.Lc, int(np.ceil(robot.Lc / SAMPLE_MM)) + 1)
     l1 = pairs[:, 0] + robot.Ls2
-    # sample the exposed length at SAMPLE_MM, plus each representative voxel's own length exactly
-    q = robot.config(l1[:, None], l2[None, :], pairs[:, 1][:, None])  # (pairs, samples, 3)
-    flat = q.reshape(-1, 3)
-    tips = transform_points(ws.robot_to_ras, robot.fk(flat))
-    ijk = np.rint(tips @ ws.tips.ras_to_ijk[:3, :3].T + ws.tips.ras_to_ijk[:3, 3]).astype(np.int64)
-    in_grid = np.all((ijk >= 0) & (ijk < np.array(ws.tips.shape)), axis=1)
-    in_tips = np.zeros(len(flat), bool)
-    in_tips[in_grid] = ws.tips.mask[tuple(ijk[in_grid].T)]
-    ok = in_tips.copy()
-    ok[ok] = ws.valid(flat[ok])
-    ok = ok.reshape(len(pairs), n_s)
-    tips = tips.reshape(len(pairs), n_s, 3)
-    out = []
-    for p in range(len(pairs)):
-        row = ok[p]
-        if not row.any():
-            continue
-        # every run of samples whose tip is in the shrunk volume and whose configuration is valid
-        edges = np.diff(np.concatenate([[0], row.astype(np.int8), [0]]))
-        for s, e in zip(np.nonzero(edges == 1)[0], np.nonzero(edges == -1)[0]):
-            if e - s >= 2:
-                out.append((q[p, s:e], tips[p, s:e]))
-    return out
+    return _valid_runs(ws, robot.config(l1[:, None], l2[None, :], pairs[:, 1][:, None]))
+
+
+def axial_candidates(ws: Workspace, cand: Candidates) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Candidate sweeps that move both tubes together along the axis (the outer tube's length, at fixed
+    exposed curve and rotation): the tip traces a line parallel to the axis. One per lattice cell of
+    ``(l2, alpha)``, through that cell's first reachable voxel; every sample is a valid configuration
+    and the assembled move is motion-checked again, like every move."""
+    robot = ws.robot
+    if not len(cand):
+        return []
+    vs = ws.hematoma.voxel_size
+    d_alpha = vs / max(float(cand.radial.max()), vs)
+    _, l2c = robot.lengths(cand.q)
+    cell = np.stack([np.round(l2c / (LATTICE * vs)), np.round(cand.q[:, 2] / (LATTICE * d_alpha))], axis=1)
+    _, first = np.unique(cell, axis=0, return_index=True)
+    rep = cand.q[np.sort(first)]
+    keep = robot.tip_offset(rep) >= vs  # on the axis the beta1 sweeps already trace this line
+    rep, l2r = rep[keep], robot.lengths(rep[keep])[1]
+    l1 = np.linspace(0.0, robot.Ls2, int(np.ceil(robot.Ls2 / SAMPLE_MM)) + 1)
+    l1 = l1[(l1 >= robot.lengths(cand.q)[0].min() - vs) & (l1 <= robot.lengths(cand.q)[0].max() + vs)]
+    if len(l1) < 2:
+        return []
+    return _valid_runs(ws, robot.config(l1[None, :], l2r[:, None], rep[:, 2][:, None]))
 
 
 def rotation_candidates(ws: Workspace, cand: Candidates) -> list[tuple[np.ndarray, np.ndarray]]:
@@ -306,7 +330,7 @@ class AspirationPlanner:
         cover = _Cover(ws, cand.aspiration_radius_mm)
         cand_vox = cover.voxels_of(cand.tips_ras)
         universe = cover.covered(cand_vox)
-        sweeps = sweep_candidates(ws, cand) + rotation_candidates(ws, cand)
+        sweeps = sweep_candidates(ws, cand) + rotation_candidates(ws, cand) + axial_candidates(ws, cand)
         sets = [cover.covered(cover.voxels_of(t)) for _, t in sweeps]
         # every reachable voxel (its centre is a voxel of the grid) as a stop of its own
         cand_ijk = np.rint(cand.tips_ras @ cover.ras_to_ijk[:3, :3].T + cover.ras_to_ijk[:3, 3]).astype(np.int64)
