@@ -83,6 +83,27 @@ def test_aspiration_sweeps_keep_the_tip_inside_the_margin(case7_plans):
         assert ws.tips.mask[tuple(ijk.T)].all()
 
 
+def test_axial_sweeps_move_the_tip_parallel_to_the_axis_inside_the_margin(case7_plans):
+    from vcpp.planning.aspiration import axial_candidates
+    from vcpp.planning.planner import candidates
+    from vcpp.robot.entry import transform_points
+
+    req, prep, res = case7_plans
+    ws = prep.workspace
+    sweeps = axial_candidates(ws, candidates(ws, prep.reach, PlannerParams(planner="aspiration"), 2.0))
+    assert len(sweeps) > 10
+    inv = np.linalg.inv(ws.robot_to_ras)
+    m = ws.tips.ras_to_ijk
+    for qs, tips in sweeps:
+        l1, l2 = ws.robot.lengths(qs)
+        assert np.ptp(l2) < 1e-9 and np.ptp(qs[:, 2]) < 1e-12 and np.all(np.diff(l1) > 0)
+        local = transform_points(inv, tips)  # robot frame: only z changes along the sweep
+        assert np.ptp(local[:, 0]) < 1e-6 and np.ptp(local[:, 1]) < 1e-6
+        assert np.allclose(np.diff(local[:, 2]), np.diff(l1))
+        ijk = np.rint(tips @ m[:3, :3].T + m[:3, 3]).astype(int)
+        assert ws.tips.mask[tuple(ijk.T)].all() and ws.valid(qs).all()
+
+
 def test_execution_estimate_is_moves_plus_dwell(case7_plans):
     req, prep, res = case7_plans
     r = prep.workspace.robot

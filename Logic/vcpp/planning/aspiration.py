@@ -11,8 +11,11 @@ reachable tip) with few waypoints:
   the longer end, so the whole sweep stays inside whenever its longer end does. Candidate
   sweeps are taken on a lattice of ``(beta2, alpha)``: 1 voxel of ``beta2`` and an angle step
   that moves the farthest tip by at most 1 voxel, one per run of ``beta1`` whose tip stays in
-  the margin-shrunk volume (the suction tip keeps the margin) and whose configuration is valid. Every reachable voxel is also a candidate stop of its own
-  (a ball), so everything the voxel-by-voxel plan sweeps can be covered.
+  the margin-shrunk volume (the suction tip keeps the margin) and whose configuration is valid.
+  Rotations of the curved tube about the axis and axial sweeps (both tubes moving together, the
+  tip on a line parallel to the axis) are candidates too, on lattices of their fixed joints.
+  Every reachable voxel is also a candidate stop of its own (a ball), so everything the
+  voxel-by-voxel plan sweeps can be covered.
 * **A greedy set cover** picks the candidate that covers the most still-uncovered target
   voxels per waypoint it costs (a sweep two, a stop one; ties: the shorter sweep), until at most ``LEAVE_FRACTION`` (0.3 %) of the
   hematoma's voxels are left, to the sweeps of the moves in between. Greedy set cover
