@@ -134,6 +134,9 @@ class SimulatedController:
                         continue
                 if self.server in ready:
                     sock, _ = self.server.accept()
+                    if conn is not None and _peer_closed(conn.sock):  # it left just now: not a second navigation
+                        self._drop(conn, "the peer closed the connection")
+                        conn = None
                     if conn is not None and time.monotonic() - conn.last_received <= WATCHDOG_S:
                         # one navigation at a time: the robot's operator is not displaced by another client
                         self._refuse_connection(sock)
@@ -562,6 +565,16 @@ class SimulatedController:
             i, q = self.queue.pop(0)
             dur = self.time_scale * float(self.robot.move_time(self.q, q))
             self.motion = (i, self.q.copy(), q, time.monotonic(), dur)
+
+
+def _peer_closed(sock: socket.socket) -> bool:
+    """Whether the peer has closed ``sock`` (an end of file waits to be read), without consuming data."""
+    try:
+        return sock.recv(1, socket.MSG_PEEK | socket.MSG_DONTWAIT) == b""
+    except (BlockingIOError, InterruptedError):
+        return False
+    except OSError:
+        return True
 
 
 def run_controller(host: str, port: int, robot: Robot, time_scale: float, log: str | None, faults: Faults,

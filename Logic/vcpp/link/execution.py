@@ -123,6 +123,7 @@ class PlanExecution:
         self.latencies: list[float] = []
         self.current_q: np.ndarray | None = None
         self.current_pose: np.ndarray | None = None
+        self._busy = ""  # the last BUSY the controller answered (kept for the final message)
 
     # --------------------------------------------------------------- API --
     def start(self) -> "PlanExecution":
@@ -201,7 +202,8 @@ class PlanExecution:
                         lost_since, backoff = None, 0.1
                     lost_since = lost_since or time.monotonic()
                     if time.monotonic() - lost_since > self.reconnect_for_s:
-                        raise VCPPError(f"the connection to the robot was lost and did not come back ({exc})") from None
+                        why = f"{exc}" + (f"; before that: {self._busy}" if self._busy and self._busy not in str(exc) else "")
+                        raise VCPPError(f"the connection to the robot was lost and did not come back ({why})") from None
                     self._emit(self._progress("reconnecting", message=str(exc)))
                     time.sleep(backoff)
                     backoff = min(backoff * 2, 2.0)
@@ -325,7 +327,8 @@ class PlanExecution:
             self.current_pose = np.asarray(m.matrix, float)
         elif isinstance(m, StatusMessage) and m.device_name == "BUSY":
             # another navigation holds the robot (or our own half-open link, until the controller drops it)
-            raise ConnectionLost(f"the controller serves another navigation: {m.status_string}")
+            self._busy = f"the controller serves another navigation: {m.status_string}"
+            raise ConnectionLost(self._busy)
         elif isinstance(m, StatusMessage) and m.device_name in ("STOP", "EMERGENCY"):
             raise VCPPError(f"the controller stopped ({m.device_name}{', ' + m.error_name if m.error_name else ''}): "
                             f"{m.status_string}")
