@@ -85,21 +85,20 @@ class Raw:
             return self.ack(f"ACK_{self.n}")
         return self.status(name)
 
-    def ack(self, device, timeout=3.0):
+    def first(self, kind, device, timeout=3.0):
+        """The first message of type ``kind`` named ``device`` (others are skipped)."""
         end = time.monotonic() + timeout
         while time.monotonic() < end:
             m = self.c.recv(0.1)
-            if isinstance(m, StringMessage) and m.device_name == device:
+            if isinstance(m, kind) and m.device_name == device:
                 return m
-        raise AssertionError(f"no STRING {device}")
+        raise AssertionError(f"no {kind.__name__} {device}")
+
+    def ack(self, device, timeout=3.0):
+        return self.first(StringMessage, device, timeout)
 
     def status(self, device, timeout=3.0):
-        end = time.monotonic() + timeout
-        while time.monotonic() < end:
-            m = self.c.recv(0.1)
-            if isinstance(m, StatusMessage) and m.device_name == device:
-                return m
-        raise AssertionError(f"no STATUS {device}")
+        return self.first(StatusMessage, device, timeout)
 
     def target(self, i, q, tgt=None):
         if tgt is not None:
