@@ -37,6 +37,28 @@ def test_greedy_cover_takes_the_largest_sets_and_stops_when_covered():
     assert greedy_cover(sets, np.zeros(4), np.arange(6), leave=2) == [0]
 
 
+def test_an_element_is_inserted_where_it_adds_the_least_time_and_never_inside_a_sweep():
+    from vcpp.planning.aspiration import insert_element
+    from vcpp.robot.kinematics import robot_by_name
+
+    robot = robot_by_name("r17")
+    q = np.array([[-200.0, -150.0, 0.0], [-190.0, -150.0, 0.0], [-190.0, -140.0, 0.5]])
+    tips = robot.fk(q)
+    direct = np.array([True, False])  # 0 -> 1 slides along a sweep, 1 -> 2 is a free move
+    # a stop halfway along the free move costs no time there: synchronous moves add up along a line
+    stop = (q[1] + q[2]) / 2
+    q2, t2, d2 = insert_element(robot, q, tips, direct, stop[None], robot.fk(stop)[None])
+    assert np.allclose(q2, [q[0], q[1], stop, q[2]]) and d2.tolist() == [True, False, False]
+    # the same stop at the middle of the sweep would add no time either, but would cut the sweep
+    mid_sweep = (q[0] + q[1]) / 2
+    q3, _, d3 = insert_element(robot, q, tips, direct, mid_sweep[None], robot.fk(mid_sweep)[None])
+    assert not np.allclose(q3[1], mid_sweep) and d3[0]
+    # a sweep appended after the last waypoint: into it free, along it a slide
+    ends = np.array([[-185.0, -140.0, 0.5], [-170.0, -140.0, 0.5]])
+    q4, _, d4 = insert_element(robot, q, tips, direct, ends, robot.fk(ends))
+    assert len(q4) == 5 and len(d4) == 4 and d4[-1] and not d4[-2]
+
+
 @pytest.fixture(scope="module")
 def case7_plans():
     warm_up()

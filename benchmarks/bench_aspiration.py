@@ -5,7 +5,8 @@
 For aspiration radii 1.5, 2 and 3 mm: waypoints, estimated execution (minutes: moves at the
 velocity limits plus a 1 s dwell per visited waypoint, the same model for every planner),
 swept coverage (all of it, and the part swept with the tip inside the safety margin), the
-predicted residual, and the ratios VCPP / aspiration. Planning time of the aspiration planner
+predicted residual, the share of the tip path closer to the wall than the margin (out %),
+and the ratios VCPP / aspiration. Planning time of the aspiration planner
 in the last column.
 """
 
@@ -29,7 +30,7 @@ def main() -> None:
     print(f"machine: {machine()}")
     warm_up()
     head = (f"{'case':<6}{'r mm':>5}{'planner':>11}{'wayp.':>7}{'min':>7}{'swept %':>8}{'in-margin %':>12}"
-            f"{'residual ml':>12}{'wp x':>6}{'time x':>7}{'d swept':>8}{'d in-m.':>8}{'plan s':>7}")
+            f"{'residual ml':>12}{'out %':>6}{'wp x':>6}{'time x':>7}{'d swept':>8}{'d in-m.':>8}{'plan s':>7}")
     print(head)
     print("-" * len(head))
     for case in range(1, 8):
@@ -53,7 +54,7 @@ def main() -> None:
                              f"{m['_s']:7.2f}")
                 print(f"{'case' + str(case):<6}{r:5.1f}{planner:>11}{m['waypoints']:7d}{m['est_time_min']:7.1f}"
                       f"{100 * m['swept_coverage']:8.1f}{100 * m['swept_coverage_in_margin']:12.1f}"
-                      f"{m['residual_ml']:12.2f}{extra}", flush=True)
+                      f"{m['residual_ml']:12.2f}{100 * m['tip_path_outside_margin_fraction']:6.1f}{extra}", flush=True)
 
 
 if __name__ == "__main__":

@@ -22,6 +22,13 @@ reachable tip) with few waypoints:
   is within a factor ``ln n`` of the fewest sets, needs no solver, and runs in well under a
   second here (lazy evaluation: a candidate's gain only shrinks, so it is re-evaluated only
   when it reaches the top of the queue).
+* **Two passes.** The first cover stops at ``FIRST_PASS`` (95 %) of its target: past that,
+  greedy gains are a few voxels per waypoint, and the moves of the tour sweep many of those
+  voxels on their way. The tour is built and joined (below); then what its path really sweeps
+  with the tip inside the margin is measured (only the moves that will run directly: slides,
+  and moves within the jump limit that pass the motion check), and a second greedy cover of
+  what is still missing adds elements, each inserted into the tour where it adds the least
+  move time (never inside a slide), before the joining runs again.
 * **The VCPP order.** The chosen sweeps and stops are ordered as VCPP orders voxels: shells
   around the start (the chosen element nearest the start point), inner first, and in each the
   element reached soonest from the current configuration (the move's time at the velocity
@@ -53,6 +60,9 @@ SAMPLE_MM = 0.5
 #: tail of a greedy cover is one stop per one or two voxels; the moves' own sweeps (measured in
 #: the swept coverage) more than make up for it on every shipped case (see the benchmark).
 LEAVE_FRACTION = 0.003
+#: The first cover stops at this share of its target: the moves of the tour sweep much of the
+#: long tail of small gains, and a second cover takes only what the tour really left.
+FIRST_PASS = 0.95
 #: Longest rotation sweep (rad): a move turns the short way round, so a sweep stays under half a turn.
 MAX_TURN = np.deg2rad(150.0)
 #: Lattice step of the candidate sweeps, in voxels (of beta2, and of the farthest tip's arc for alpha).
@@ -323,36 +333,70 @@ def prune_waypoints(ws: Workspace, cover: "_Cover", q: np.ndarray, tips: np.ndar
     return q[idx], tips[idx], new_direct
 
 
+def path_cover(ws: Workspace, cover: "_Cover", q: np.ndarray, tips: np.ndarray, direct: np.ndarray,
+               jump_mm: float) -> np.ndarray:
+    """Hematoma voxels (padded flat indices) the suction sweeps along the path ``q`` with the tip inside
+    the margin, counting only the moves that will run directly: slides along a sweep, and moves that
+    jump at most ``jump_mm`` and pass the motion check (the others go through vias, which sweep
+    elsewhere)."""
+    if len(q) < 2:
+        return cover.covered(cover.voxels_of(tips))
+    short = np.linalg.norm(tips[1:] - tips[:-1], axis=1) <= jump_mm
+    runs = np.asarray(direct, bool) | short
+    runs[runs & ~np.asarray(direct, bool)] = ws.motions_valid(q[:-1][runs & ~direct], q[1:][runs & ~direct])
+    vox = [cover.voxels_of(tips)]
+    for i in np.nonzero(runs)[0]:
+        v = cover.voxels_of(move_tips(ws, q[i], q[i + 1]))
+        vox.append(v[ws.tips.mask[tuple(v.T)]])
+    return cover.covered(np.concatenate(vox))
+
+
+def insert_element(robot, q: np.ndarray, tips: np.ndarray, direct: np.ndarray, eq: np.ndarray, et: np.ndarray,
+                   inside=None, tries: int = 8) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Insert an element (a stop, or a sweep's two ends in either direction) where it adds the least
+    move time: between two waypoints not joined by a slide along a sweep (that would cut the sweep),
+    or after the last one. With ``inside(qa, qb)`` (does the move keep the tip inside the margin?),
+    the cheapest of the ``tries`` cheapest places whose new moves keep it inside is taken, if any."""
+    n = len(q)
+    ks = np.append(np.nonzero(~np.asarray(direct, bool))[0], n - 1)  # after waypoint k
+    inner = ks < n - 1
+    a, b = q[ks], q[np.minimum(ks + 1, n - 1)]
+    options = []  # (added time, k, ends in the order they are run)
+    for ends_q, ends_t in ((eq, et), (eq[::-1], et[::-1]))[:1 if len(eq) == 1 else 2]:
+        head, tail = ends_q[0], ends_q[-1]
+        added = robot.move_time(a, np.broadcast_to(head, a.shape)) + \
+            np.where(inner, robot.move_time(np.broadcast_to(tail, b.shape), b) - robot.move_time(a, b), 0.0)
+        options += [(float(t), int(k), ends_q, ends_t) for t, k in zip(added, ks)]
+    options.sort(key=lambda o: o[0])
+    best = options[0]
+    if inside is not None:
+        for opt in options[:tries]:
+            _, k, ends_q, _ = opt
+            if inside(q[k], ends_q[0]) and (k == n - 1 or inside(ends_q[-1], q[k + 1])):
+                best = opt
+                break
+    _, k, ends_q, ends_t = best
+    into_along = [False] + [True] * (len(ends_q) - 1)  # into the element, along it (a slide)
+    q = np.concatenate([q[:k + 1], ends_q, q[k + 1:]])
+    tips = np.concatenate([tips[:k + 1], ends_t, tips[k + 1:]])
+    if k == n - 1:
+        direct = np.concatenate([direct, into_along])
+    else:  # the move k -> k + 1 becomes: into it, along it, out of it
+        direct = np.concatenate([direct[:k], into_along, [False], direct[k + 1:]])
+    return q, tips, np.asarray(direct, bool)
+
+
 class AspirationPlanner:
     """Sweeps and stops chosen for the suction radius by greedy set cover, in VCPP order."""
 
     name = "aspiration"
 
-    def order(self, ws: Workspace, cand: Candidates, params: PlannerParams) -> VisitOrder:
+    @staticmethod
+    def _tour(ws: Workspace, cand: Candidates, params: PlannerParams, elems: list, width: float):
+        """The elements in VCPP order: shells of ``width`` mm around the start, inner first, and in each
+        the element reached soonest, a sweep entered at its nearer end. Returns the waypoints, their
+        tips and which moves are slides along a sweep."""
         robot = ws.robot
-        cover = _Cover(ws, cand.aspiration_radius_mm)
-        cand_vox = cover.voxels_of(cand.tips_ras)
-        universe = cover.covered(cand_vox)
-        sweeps = sweep_candidates(ws, cand) + rotation_candidates(ws, cand) + axial_candidates(ws, cand)
-        sets = [cover.covered(cover.voxels_of(t)) for _, t in sweeps]
-        # every reachable voxel (its centre is a voxel of the grid) as a stop of its own
-        cand_ijk = np.rint(cand.tips_ras @ cover.ras_to_ijk[:3, :3].T + cover.ras_to_ijk[:3, 3]).astype(np.int64)
-        sets += cover.covered_each(np.clip(cand_ijk, 0, cover.shape - 1))
-        costs = np.array([len(t) for _, t in sweeps] + [0] * len(cand), float)
-        # the last few target voxels would each need a stop of their own: leave up to
-        # LEAVE_FRACTION of the hematoma's voxels to the sweeps of the moves in between
-        # a sweep costs two waypoints, a stop one: cover the most voxels per waypoint
-        wp = np.array([2.0] * len(sweeps) + [1.0] * len(cand))
-        chosen = greedy_cover(sets, costs, universe, leave=int(LEAVE_FRACTION * ws.hematoma.voxels), weights=wp)
-        # elements: a sweep (its two ends) or a stop at a reachable voxel (one configuration)
-        elems = []
-        for i in chosen:
-            if i < len(sweeps):
-                qs, ts = sweeps[i]
-                elems.append((qs[[0, -1]], ts[[0, -1]]))
-            else:
-                j = i - len(sweeps)
-                elems.append((cand.q[j][None], cand.tips_ras[j][None]))
         mid = np.array([e[1].mean(axis=0) for e in elems])
         if cand.start_q is not None:
             q_cur = np.asarray(cand.start_q, float)
@@ -360,7 +404,6 @@ class AspirationPlanner:
         else:
             start_tip = cand.tips_ras[cand.start]
             q_cur = None
-        width = shell_width_mm(ws, params.shells)
         shell = np.minimum((np.linalg.norm(mid - start_tip, axis=1) / width).astype(int), params.shells - 1)
         if q_cur is None:  # the element nearest the start point comes first
             first = int(np.argmin(np.linalg.norm(mid - start_tip, axis=1)))
@@ -393,15 +436,59 @@ class AspirationPlanner:
                 direct.append(n > 0)  # the slide along the sweep needs no vias
             q_cur = qs[-1]
             left[best] = False
-        q_arr, tip_arr = np.array(q_out), np.array(tip_out)
-        n_before = len(q_arr)
-        q_arr, tip_arr, direct_arr = prune_waypoints(ws, cover, q_arr, tip_arr, np.array(direct, bool)[1:],
-                                                     universe, params.jump_mm)
+        return np.array(q_out), np.array(tip_out), np.array(direct, bool)[1:]
+
+    def order(self, ws: Workspace, cand: Candidates, params: PlannerParams) -> VisitOrder:
+        robot = ws.robot
+        cover = _Cover(ws, cand.aspiration_radius_mm)
+        cand_vox = cover.voxels_of(cand.tips_ras)
+        universe = cover.covered(cand_vox)
+        sweeps = sweep_candidates(ws, cand) + rotation_candidates(ws, cand) + axial_candidates(ws, cand)
+        sets = [cover.covered(cover.voxels_of(t)) for _, t in sweeps]
+        # every reachable voxel (its centre is a voxel of the grid) as a stop of its own
+        cand_ijk = np.rint(cand.tips_ras @ cover.ras_to_ijk[:3, :3].T + cover.ras_to_ijk[:3, 3]).astype(np.int64)
+        sets += cover.covered_each(np.clip(cand_ijk, 0, cover.shape - 1))
+        costs = np.array([len(t) for _, t in sweeps] + [0] * len(cand), float)
+        # the last few target voxels would each need a stop of their own: leave up to
+        # LEAVE_FRACTION of the hematoma's voxels to the sweeps of the moves in between
+        # a sweep costs two waypoints, a stop one: cover the most voxels per waypoint
+        wp = np.array([2.0] * len(sweeps) + [1.0] * len(cand))
+        leave = int(LEAVE_FRACTION * ws.hematoma.voxels)
+        # first pass: the bulk of the target; its tour's moves sweep much of the tail on their way
+        chosen = greedy_cover(sets, costs, universe, leave=max(leave, int((1 - FIRST_PASS) * len(universe))), weights=wp)
+
+        def element(i: int) -> tuple[np.ndarray, np.ndarray]:
+            """A sweep (its two ends) or a stop at a reachable voxel (one configuration)."""
+            if i < len(sweeps):
+                qs, ts = sweeps[i]
+                return qs[[0, -1]], ts[[0, -1]]
+            j = i - len(sweeps)
+            return cand.q[j][None], cand.tips_ras[j][None]
+
+        width = shell_width_mm(ws, params.shells)
+        q_arr, tip_arr, direct_arr = self._tour(ws, cand, params, [element(i) for i in chosen], width)
+        q_arr, tip_arr, direct_arr = prune_waypoints(ws, cover, q_arr, tip_arr, direct_arr, universe, params.jump_mm)
+        # second pass: cover what the tour's path really leaves, each element inserted where it costs least
+        missing = np.setdiff1d(universe, path_cover(ws, cover, q_arr, tip_arr, direct_arr, params.jump_mm),
+                               assume_unique=True)
+        added = 0
+        if len(missing) > leave:
+            extra = greedy_cover(sets, costs, missing, leave=leave, weights=wp)
+            def inside(qa: np.ndarray, qb: np.ndarray) -> bool:
+                vox = cover.voxels_of(move_tips(ws, qa, qb))
+                return bool(ws.tips.mask[tuple(vox.T)].all())
+
+            for i in extra:
+                q_arr, tip_arr, direct_arr = insert_element(robot, q_arr, tip_arr, direct_arr, *element(i), inside=inside)
+            added = len(extra)
+            q_arr, tip_arr, direct_arr = prune_waypoints(ws, cover, q_arr, tip_arr, direct_arr, universe,
+                                                         params.jump_mm)
+            chosen = chosen + extra
         ijk = np.rint(tip_arr @ ws.hematoma.ras_to_ijk[:3, :3].T + ws.hematoma.ras_to_ijk[:3, 3]).astype(np.int64)
         ijk = np.clip(ijk, 0, np.array(ws.hematoma.shape) - 1)
         n_sweeps = sum(1 for i in chosen if i < len(sweeps))
-        notes = [f"aspiration planner: {n_sweeps} sweeps along the tube's curve and {len(chosen) - n_sweeps} stops "
-                 f"cover the {len(universe)} voxels within {cand.aspiration_radius_mm:g} mm of a reachable tip; "
-                 f"{n_before - len(q_arr)} of their {n_before} waypoints were joined by direct moves"]
+        notes = [f"aspiration planner: {n_sweeps} sweeps and {len(chosen) - n_sweeps} stops cover the "
+                 f"{len(universe)} voxels within {cand.aspiration_radius_mm:g} mm of a reachable tip ({added} of them "
+                 f"added for what the first tour's moves left); {len(q_arr)} waypoints after joining"]
         return VisitOrder(np.zeros(0, np.int64), cand.q[:, 2].copy(), width, notes,
                           q=q_arr, tips_ras=tip_arr, voxel=ijk, direct=direct_arr)
