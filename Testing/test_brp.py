@@ -329,3 +329,42 @@ def test_the_controller_announces_the_extension_and_auto_uses_it(plan_file, cont
     report = PlanExecution(plan_file, port=ctl.port).run()
     assert report.outcome == "done" and report.protocol == "stream"
     assert all(e["index"] >= 0 for e in ctl.events("reached"))  # joint targets with their waypoint index
+
+
+def test_a_stopped_brp_execution_resumes_from_its_journal_each_waypoint_once(plan_file, controller, tmp_path):
+    state = str(tmp_path / "robot.json")
+    slow = controller("--time-scale", "0.02", "--state", state)
+    journal = tmp_path / "j.jsonl"
+    ex = PlanExecution(plan_file, port=slow.port, journal=journal, protocol="brp").start()
+    deadline = time.monotonic() + 30
+    while time.monotonic() < deadline and len(slow.events("reached")) < 5:
+        time.sleep(0.02)
+    ex.stop()
+    first = ex.wait(20)
+    assert first.outcome == "stopped" and first.reached >= 5
+    slow.close()
+    # the same robot (its joints kept in the state file) at full speed: the resumed run finds it where
+    # it halted, on the way to the next waypoint, and goes on from there
+    fast = controller("--time-scale", "0", "--state", state)
+    report = PlanExecution(plan_file, port=fast.port, journal=journal, resume=True, protocol="brp").run()
+    n = waypoint_count(plan_file)
+    assert report.outcome == "done" and report.reached == n
+    assert len(slow.events("reached")) + len(fast.events("reached")) == n  # no move repeated, none skipped
+    reached = [json.loads(x)["index"] for x in journal.read_text().splitlines() if '"reached"' in x]
+    assert reached == list(range(n))
+
+
+def test_a_new_workphase_halts_a_move_in_progress(controller):
+    nav, target = _targeted(controller, "--time-scale", "0.2")
+    nav.command("0007", "MOVE_TO_TARGET")
+    for _ in range(3):
+        nav.transform("CURRENT_POSITION")
+    nav.c.send(StringMessage(device_name="CMD_0008", string="TARGETING"))
+    while not isinstance(m := nav.next(), StringMessage):
+        pass
+    assert m.device_name == "ACK_0008"
+    nav.status("CURRENT_STATUS", 1, "TARGETING")
+    nav.status("TARGETING", 1)
+    first = nav.position()
+    time.sleep(0.3)
+    assert np.allclose(first, nav.position()) and np.linalg.norm(first[:3, 3] - target[:3, 3]) > 1.0

@@ -324,6 +324,9 @@ class SimulatedController:
             return
         self.send(conn, status("CURRENT_STATUS", STATUS_OK, 0, phase, f"entered {phase}"))
         target, self.brp_target = self.brp_target, None  # a BRP target is for the MOVE_TO_TARGET right after it
+        if phase != "MOVE_TO_TARGET" and (self.motion is not None or self.queue):
+            self.halt()  # another workphase: the robot does not go on moving toward an old target
+            self.log(event="halt", phase=phase, reason="new workphase", q=self.q.tolist())
         self.phase, self.ready = phase, False
         if phase in ("STOP", "EMERGENCY"):
             self.halt()
