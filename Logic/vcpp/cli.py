@@ -850,7 +850,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--timeout", type=float, default=defaults.CONNECT_TIMEOUT_S, help="seconds to wait for the answer")
     p.set_defaults(func=cmd_clear_emergency)
 
-    p = command("controller", "run the simulated actuator controller (an OpenIGTLink server)")
+    p = command("controller", "run the simulated actuator controller: an OpenIGTLink server speaking BRP and the "
+                "vcpp streaming extension")
     p.add_argument("--host", default=defaults.HOST, help="address to bind")
     p.add_argument("--port", type=int, default=defaults.PORT, help="port to listen on")
     p.add_argument("--tube", default=defaults.TUBE, help="the robot's tube: paper-physical, r17, r19, r21, r23")
