@@ -2,6 +2,7 @@
 reference robot simulator behaves. ``vcpp execute`` must drive it with BRP messages only.
 
     python Testing/brp_robot.py --log FILE [--startup-error] [--out-of-range-at K] [--hardware-error-at K]
+                                [--think-first S]
 
 It prints ``brp robot listening on 127.0.0.1:PORT`` and logs every message it receives (JSON lines).
 It answers as the reference robot does: ``ACK_<id>``, ``CURRENT_STATUS``, the phase's STATUS; the
@@ -16,6 +17,7 @@ import argparse
 import json
 import socket
 import sys
+import time
 
 import numpy as np
 
@@ -24,11 +26,13 @@ from vcpp.link.protocol import Connection, ConnectionLost
 
 
 class BRPRobot:
-    def __init__(self, log: str, startup_error: bool, out_of_range_at: int, hardware_error_at: int):
+    def __init__(self, log: str, startup_error: bool, out_of_range_at: int, hardware_error_at: int,
+                 think_first: float = 0.0):
         self.log = open(log, "a", encoding="utf-8")
         self.startup_error = startup_error
         self.out_of_range_at = out_of_range_at  # refuse the K-th target (0-based) as out of range
         self.hardware_error_at = hardware_error_at  # fail while moving to the K-th target
+        self.think_first = think_first  # silent for this long over the first target, as robots that plan do
         self.phase = "UNDEFINED"
         self.pose = np.eye(4)
         self.target: np.ndarray | None = None
@@ -69,6 +73,8 @@ class BRPRobot:
         elif isinstance(m, TransformMessage) and m.device_name.startswith("TGT_") and self.phase == "TARGETING":
             conn.send(TransformMessage(device_name="ACK_" + m.device_name[4:], matrix=m.matrix))
             k, self.targets = self.targets, self.targets + 1
+            if k == 0 and self.think_first:
+                time.sleep(self.think_first)
             if k == self.out_of_range_at:
                 self.status(conn, "TARGET", 10, "OUT_OF_RANGE")
                 return
@@ -114,6 +120,7 @@ def main() -> None:
     ap.add_argument("--startup-error", action="store_true")
     ap.add_argument("--out-of-range-at", type=int, default=-1)
     ap.add_argument("--hardware-error-at", type=int, default=-1)
+    ap.add_argument("--think-first", type=float, default=0.0)
     args = ap.parse_args()
     server = socket.socket()
     server.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
@@ -121,7 +128,8 @@ def main() -> None:
     server.listen(1)
     print(f"brp robot listening on 127.0.0.1:{server.getsockname()[1]}", flush=True)
     try:
-        BRPRobot(args.log, args.startup_error, args.out_of_range_at, args.hardware_error_at).serve(server)
+        BRPRobot(args.log, args.startup_error, args.out_of_range_at, args.hardware_error_at,
+                 args.think_first).serve(server)
     except KeyboardInterrupt:
         sys.exit(0)
 

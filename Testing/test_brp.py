@@ -279,6 +279,12 @@ def test_execute_drives_a_plain_brp_robot_with_brp_messages_only(plan_file, brp_
     assert [json.loads(x)["index"] for x in journal.read_text().splitlines() if '"reached"' in x] == list(range(n))
 
 
+def test_a_brp_robot_that_thinks_silently_over_a_target_is_not_taken_for_a_lost_link(plan_file, brp_robot):
+    robot = brp_robot("--think-first", "2.5")  # longer than the streaming link's 1.5 s of silence
+    report = PlanExecution(plan_file, port=robot.port).run()
+    assert report.outcome == "done" and report.reconnects == 0 and report.protocol == "brp"
+
+
 def test_forced_stream_against_a_brp_robot_is_refused_before_any_move(plan_file, brp_robot):
     robot = brp_robot()
     report = PlanExecution(plan_file, port=robot.port, protocol="stream").run()

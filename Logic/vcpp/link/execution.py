@@ -309,8 +309,11 @@ class PlanExecution:
                 last_ping = time.monotonic()
             m = conn.recv(0.05)
             if m is None:
-                if time.monotonic() - max(start, conn.last_received) > self.silence_s:
-                    raise ConnectionLost(f"no answer to {what} within {self.silence_s} s")
+                # a BRP robot need not answer GET_TRANS and may think a while over a target (the
+                # reference robot takes 1 s, silent): give it BRP_SILENCE_S
+                silence = self.silence_s if self.mode != "brp" else max(self.silence_s, self.BRP_SILENCE_S)
+                if time.monotonic() - max(start, conn.last_received) > silence:
+                    raise ConnectionLost(f"no answer to {what} within {silence:g} s")
                 continue
             if pred(m):
                 if isinstance(m, StatusMessage) and m.code != STATUS_OK:
@@ -396,6 +399,8 @@ class PlanExecution:
         self._emit(self._progress("reached", index=i, eta_s=eta, q=self.q[i].tolist()))
 
     # ---------------------------------------------------------- plain BRP --
+    #: Silence (s) after which a plain-BRP link counts as lost.
+    BRP_SILENCE_S = 5.0
     #: A BRP robot's TARGET and arrival CURRENT_POSITION must be this close to the plan's tip (mm).
     POSE_TOLERANCE_MM = 1.0
 
