@@ -354,6 +354,8 @@ class PlanExecution:
             if isinstance(m, StringMessage) and m.device_name == "CAPABILITIES":
                 caps.extend(m.string.split())
                 return False
+            if m.device_name == "CAPABILITIES":  # a robot that says it does not know the query: plain BRP
+                return False
             return isinstance(m, StatusMessage) and m.device_name not in ("CURRENT_STATUS", "KEEPALIVE", "BUSY")
 
         st = self._await(conn, phase_answer, 5.0, "GET_STATUS CURRENT_STATUS")
