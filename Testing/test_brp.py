@@ -285,6 +285,12 @@ def test_a_brp_robot_that_thinks_silently_over_a_target_is_not_taken_for_a_lost_
     assert report.outcome == "done" and report.reconnects == 0 and report.protocol == "brp"
 
 
+def test_a_brp_robot_that_answers_the_capabilities_query_with_an_error_is_driven_in_plain_brp(plan_file, brp_robot):
+    robot = brp_robot("--answer-unknown")  # STATUS CAPABILITIES 12 (unknown instruction) to GET_STRING
+    report = PlanExecution(plan_file, port=robot.port).run()
+    assert report.outcome == "done" and report.protocol == "brp", report
+
+
 def test_forced_stream_against_a_brp_robot_is_refused_before_any_move(plan_file, brp_robot):
     robot = brp_robot()
     report = PlanExecution(plan_file, port=robot.port, protocol="stream").run()
