@@ -2,7 +2,7 @@
 reference robot simulator behaves. ``vcpp execute`` must drive it with BRP messages only.
 
     python Testing/brp_robot.py --log FILE [--startup-error] [--out-of-range-at K] [--hardware-error-at K]
-                                [--think-first S] [--answer-unknown]
+                                [--think-first S] [--answer-unknown] [--no-position-answer]
 
 It prints ``brp robot listening on 127.0.0.1:PORT`` and logs every message it receives (JSON lines).
 It answers as the reference robot does: ``ACK_<id>``, ``CURRENT_STATUS``, the phase's STATUS; the
@@ -27,13 +27,14 @@ from vcpp.link.protocol import Connection, ConnectionLost
 
 class BRPRobot:
     def __init__(self, log: str, startup_error: bool, out_of_range_at: int, hardware_error_at: int,
-                 think_first: float = 0.0, answer_unknown: bool = False):
+                 think_first: float = 0.0, answer_unknown: bool = False, answer_position: bool = True):
         self.log = open(log, "a", encoding="utf-8")
         self.startup_error = startup_error
         self.out_of_range_at = out_of_range_at  # refuse the K-th target (0-based) as out of range
         self.hardware_error_at = hardware_error_at  # fail while moving to the K-th target
         self.think_first = think_first  # silent for this long over the first target, as robots that plan do
         self.answer_unknown = answer_unknown  # answer queries it does not know with STATUS 12 (unknown instruction)
+        self.answer_position = answer_position  # answer GET_TRANS CURRENT_POSITION (older reference robots do not)
         self.phase = "UNDEFINED"
         self.pose = np.eye(4)
         self.target: np.ndarray | None = None
@@ -85,7 +86,8 @@ class BRPRobot:
         elif isinstance(m, QueryMessage) and m.type_name == "GET_STATUS" and m.device_name == "CURRENT_STATUS":
             self.status(conn, self.phase, 1)
         elif isinstance(m, QueryMessage) and m.type_name == "GET_TRANS" and m.device_name == "CURRENT_POSITION":
-            conn.send(TransformMessage(device_name="CURRENT_POSITION", matrix=self.pose))
+            if self.answer_position:
+                conn.send(TransformMessage(device_name="CURRENT_POSITION", matrix=self.pose))
         elif isinstance(m, QueryMessage) and self.answer_unknown:
             self.status(conn, m.device_name or m.type_name, 12, "UNKNOWN_INSTRUCTION")
 
@@ -125,6 +127,7 @@ def main() -> None:
     ap.add_argument("--hardware-error-at", type=int, default=-1)
     ap.add_argument("--think-first", type=float, default=0.0)
     ap.add_argument("--answer-unknown", action="store_true")
+    ap.add_argument("--no-position-answer", action="store_true")
     args = ap.parse_args()
     server = socket.socket()
     server.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
@@ -133,7 +136,7 @@ def main() -> None:
     print(f"brp robot listening on 127.0.0.1:{server.getsockname()[1]}", flush=True)
     try:
         BRPRobot(args.log, args.startup_error, args.out_of_range_at, args.hardware_error_at,
-                 args.think_first, args.answer_unknown).serve(server)
+                 args.think_first, args.answer_unknown, not args.no_position_answer).serve(server)
     except KeyboardInterrupt:
         sys.exit(0)
 

@@ -380,3 +380,20 @@ def test_a_new_workphase_halts_a_move_in_progress(controller):
     first = nav.position()
     time.sleep(0.3)
     assert np.allclose(first, nav.position()) and np.linalg.norm(first[:3, 3] - target[:3, 3]) > 1.0
+
+
+def test_a_brp_robot_that_reports_its_position_only_while_moving(plan_file, brp_robot, tmp_path):
+    robot = brp_robot("--no-position-answer")  # as older reference robots: GET_TRANS goes unanswered
+    journal = tmp_path / "j.jsonl"
+    ex = PlanExecution(plan_file, port=robot.port, journal=journal).start()
+    deadline = time.monotonic() + 60
+    while time.monotonic() < deadline and (not journal.exists() or journal.read_text().count('"reached"') < 3):
+        time.sleep(0.02)
+    ex.stop()
+    first = ex.wait(20)
+    # a first run needs no position: nothing has been reached that the robot could have left
+    assert first.outcome == "stopped" and first.reached >= 3, first
+    # resuming does: the robot must say where it is before it is moved again
+    report = PlanExecution(plan_file, port=robot.port, journal=journal, resume=True).run()
+    assert report.outcome == "failed" and "does not say where it is" in report.message
+    assert report.reached == first.reached

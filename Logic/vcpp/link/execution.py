@@ -419,23 +419,40 @@ class PlanExecution:
                 raise VCPPError(f"{what} for waypoint {i} does not carry the planned tube rotation "
                                 f"{self.q[i][2]:.3f} rad (the tip is on the axis, where only the rotation says it): stopping")
 
+    def _robot_position(self, conn: Connection, wait_s: float = 3.0) -> np.ndarray | None:
+        """The robot's tip pose (GET_TRANS CURRENT_POSITION), or None if it does not answer within
+        ``wait_s`` (some BRP robots report the position only while moving): a first run needs none."""
+        conn.send(position_query())
+        end = time.monotonic() + wait_s
+        while time.monotonic() < end:
+            if self._stop.is_set():
+                raise _StopRequested()
+            m = conn.recv(0.05)
+            if isinstance(m, TransformMessage) and m.device_name == "CURRENT_POSITION":
+                return np.asarray(m.matrix, float)
+            if m is not None:
+                self._feedback(m)
+        return None
+
     def _session_brp(self, conn: Connection, t_start: float, reached_at_start: int) -> None:
         """Plain BRP: where the robot is, then one TARGETING + TGT_ + MOVE_TO_TARGET cycle per waypoint."""
-        conn.send(position_query())
-        pos = self._await(conn, lambda m: isinstance(m, TransformMessage) and m.device_name == "CURRENT_POSITION", 5.0,
-                          "GET_TRANSFORM CURRENT_POSITION")
-        self.current_pose = np.asarray(pos.matrix, float)
-        q_now = joints_of_pose(self.robot, self.current_pose, self.robot_to_ras,
-                               float(self.q[self.last][2]) if self.last >= 0 else 0.0)
-        if q_now is None:
-            raise VCPPError("the robot reports a position its tubes cannot reach: nothing was sent")
-        nxt = self.last + 1
-        if 0 <= nxt < len(self.q) and np.all(self._joint_offset(q_now, self.q[nxt]) <= self.POSITION_TOLERANCE) \
-                and self.last >= 0:
-            # the move to the next waypoint finished while the link was down: the robot's position says so
-            self._record_reached(nxt, source="robot position")
-        self.current_q = q_now
-        self._check_where_the_robot_is()
+        pose = self._robot_position(conn)
+        if pose is None and self.last >= 0:
+            raise VCPPError("the robot does not say where it is (no answer to GET_TRANS CURRENT_POSITION): resuming "
+                            "needs that; nothing was sent")
+        if pose is not None:
+            self.current_pose = pose
+            q_now = joints_of_pose(self.robot, pose, self.robot_to_ras,
+                                   float(self.q[self.last][2]) if self.last >= 0 else 0.0)
+            if q_now is None:
+                raise VCPPError("the robot reports a position its tubes cannot reach: nothing was sent")
+            nxt = self.last + 1
+            if self.last >= 0 and nxt < len(self.q) and \
+                    np.all(self._joint_offset(q_now, self.q[nxt]) <= self.POSITION_TOLERANCE):
+                # the move to the next waypoint finished while the link was down: the robot's position says so
+                self._record_reached(nxt, source="robot position")
+            self.current_q = q_now
+            self._check_where_the_robot_is()
         while self.last + 1 < len(self.q):
             i = self.last + 1
             self._phase(conn, "TARGETING")
