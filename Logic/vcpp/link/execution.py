@@ -419,7 +419,7 @@ class PlanExecution:
                 raise VCPPError(f"{what} for waypoint {i} does not carry the planned tube rotation "
                                 f"{self.q[i][2]:.3f} rad (the tip is on the axis, where only the rotation says it): stopping")
 
-    def _robot_position(self, conn: Connection, wait_s: float = 3.0) -> np.ndarray | None:
+    def _robot_position(self, conn: Connection, wait_s: float = 1.5) -> np.ndarray | None:
         """The robot's tip pose (GET_TRANS CURRENT_POSITION), or None if it does not answer within
         ``wait_s`` (some BRP robots report the position only while moving): a first run needs none."""
         conn.send(position_query())
