@@ -31,7 +31,8 @@ from ..errors import VCPPError
 from ..robot.kinematics import Robot, robot_by_name
 from .protocol import (PHASES, STATUS_CONFIG_ERROR, STATUS_HARDWARE_FAILURE, STATUS_NOT_READY, STATUS_OK,
                        STREAM_CAPABILITY, Connection, ConnectionLost, ack, index_of, joints_message, joints_of_pose,
-                       query_id, status, tip_pose)
+                       query_id, robot_frame_tip, status, tip_pose)
+from ..robot.entry import transform_points
 
 STREAM_PERIOD = 0.05  # s between CURRENT_POSITION / CURRENT_JOINTS while moving
 #: The navigation pings every 0.4 s: this long without a message from it while moving halts the robot.
@@ -245,10 +246,13 @@ class SimulatedController:
             self._corrupted = True
         conn.send_raw(data)
 
+    def tip_of(self, q: np.ndarray) -> np.ndarray:
+        """The tip of joints ``q`` in RAS, through the registration (mm)."""
+        return transform_points(self.registration, self.robot.fk(q))
+
     def pose_of(self, q: np.ndarray) -> np.ndarray:
         """The tip pose in RAS of joints ``q`` (see :func:`vcpp.link.protocol.tip_pose`)."""
-        tip = self.registration[:3, :3] @ self.robot.fk(q) + self.registration[:3, 3]
-        return tip_pose(tip, float(q[2]), self.registration)
+        return tip_pose(self.tip_of(q), float(q[2]), self.registration)
 
     def stream(self, conn: Connection) -> None:
         self.send(conn, TransformMessage(device_name="CURRENT_POSITION", matrix=self.pose_of(self.q)))
@@ -299,12 +303,11 @@ class SimulatedController:
                     self.target(conn, i, arr.astype(float).ravel())
             return
         if isinstance(msg, QueryMessage) and msg.prefix == "GET":
+            phase = "EMERGENCY" if self.emergency else self.phase  # a latched emergency stop outranks the phase
             if msg.data_type == "STATUS" and msg.device_name == "CURRENT_STATUS":
-                self.send(conn, status("EMERGENCY" if self.emergency else self.phase, STATUS_OK, 0, "", "current phase"))
+                self.send(conn, status(phase, STATUS_OK, 0, "", "current phase"))
             elif msg.data_type == "STATUS":
-                last = self.progress.get(self.plan_id, -1)
-                self.send(conn, status("KEEPALIVE", STATUS_OK, last, "EMERGENCY" if self.emergency else self.phase,
-                                       "alive"))
+                self.send(conn, status("KEEPALIVE", STATUS_OK, self.progress.get(self.plan_id, -1), phase, "alive"))
             elif msg.data_type in ("TRANS", "TRANSFORM"):
                 self.send(conn, TransformMessage(device_name="CURRENT_POSITION", matrix=self.pose_of(self.q)))
             elif msg.data_type == "SENSOR":
@@ -406,8 +409,7 @@ class SimulatedController:
         if q is None:
             why = "the target is outside the workspace of tube " + (self.robot.name or f"r {self.robot.r:g}")
             if pose.shape == (4, 4) and np.all(np.isfinite(pose)):
-                inv = np.linalg.inv(self.registration)
-                p = inv[:3, :3] @ pose[:3, 3] + inv[:3, 3]
+                p = robot_frame_tip(pose, self.registration)
                 why += f" (tip {p[0]:.1f}, {p[1]:.1f}, {p[2]:.1f} mm in the robot frame)"
             self.log(event="refused", index=-1, reason=why)
             self.send(conn, status("TARGET", STATUS_CONFIG_ERROR, 0, "OUT_OF_RANGE", why))
@@ -482,8 +484,7 @@ class SimulatedController:
             self.refuse(conn, i, "BAD_INDEX", f"target {i} out of order: the next is {expected}")
             return
         if i in self.tgt:
-            tip = self.registration[:3, :3] @ self.robot.fk(q) + self.registration[:3, 3]
-            off = float(np.linalg.norm(tip - self.tgt.pop(i)))
+            off = float(np.linalg.norm(self.tip_of(q) - self.tgt.pop(i)))
             if off > self.TARGET_TOLERANCE_MM:
                 self.refuse(conn, i, "TARGET_MISMATCH", f"TGT_{i} is {off:.1f} mm from the tip its joints reach "
                             f"(at most {self.TARGET_TOLERANCE_MM:g} mm)")

@@ -294,10 +294,11 @@ class PlanExecution:
             self._await(conn, lambda m: isinstance(m, StatusMessage) and m.device_name == phase, timeout, phase)
         self._emit(self._progress("phase", message=phase))
 
-    def _await(self, conn: Connection, pred, timeout: float, what: str):
-        """The first message ``pred`` accepts (a STATUS of it must be OK). Meanwhile: feedback is kept, a
-        STOP or EMERGENCY the robot reports ends the run, stop() is honoured, and in plain BRP the robot
-        is asked where it is every ``keepalive_s`` (a BRP robot answers that; it is silent otherwise)."""
+    def _await(self, conn: Connection, pred, timeout: float, what: str, or_none: bool = False):
+        """The first message ``pred`` accepts (a STATUS of it must be OK), or with ``or_none`` None when
+        none came within ``timeout`` s. Meanwhile: feedback is kept, a STOP or EMERGENCY the robot
+        reports ends the run, stop() is honoured, and in plain BRP the robot is asked where it is every
+        ``keepalive_s`` (a BRP robot answers that; it is silent otherwise)."""
         start = time.monotonic()
         deadline = start + timeout
         last_ping = start
@@ -320,6 +321,8 @@ class PlanExecution:
                     raise VCPPError(f"the controller refused {what}: {m.error_name} (code {m.code}) {m.status_string}")
                 return m
             self._feedback(m)
+        if or_none:
+            return None
         raise ConnectionLost(f"no answer to {what} within {timeout} s")
 
     def _feedback(self, m) -> None:
@@ -351,10 +354,9 @@ class PlanExecution:
         caps: list[str] = []
 
         def phase_answer(m) -> bool:
-            if isinstance(m, StringMessage) and m.device_name == "CAPABILITIES":
-                caps.extend(m.string.split())
-                return False
-            if m.device_name == "CAPABILITIES":  # a robot that says it does not know the query: plain BRP
+            if m.device_name == "CAPABILITIES":  # the extension's announcement, or a robot that does not know it
+                if isinstance(m, StringMessage):
+                    caps.extend(m.string.split())
                 return False
             return isinstance(m, StatusMessage) and m.device_name not in ("CURRENT_STATUS", "KEEPALIVE", "BUSY")
 
@@ -419,24 +421,13 @@ class PlanExecution:
                 raise VCPPError(f"{what} for waypoint {i} does not carry the planned tube rotation "
                                 f"{self.q[i][2]:.3f} rad (the tip is on the axis, where only the rotation says it): stopping")
 
-    def _robot_position(self, conn: Connection, wait_s: float = 1.5) -> np.ndarray | None:
-        """The robot's tip pose (GET_TRANS CURRENT_POSITION), or None if it does not answer within
-        ``wait_s`` (some BRP robots report the position only while moving): a first run needs none."""
-        conn.send(position_query())
-        end = time.monotonic() + wait_s
-        while time.monotonic() < end:
-            if self._stop.is_set():
-                raise _StopRequested()
-            m = conn.recv(0.05)
-            if isinstance(m, TransformMessage) and m.device_name == "CURRENT_POSITION":
-                return np.asarray(m.matrix, float)
-            if m is not None:
-                self._feedback(m)
-        return None
-
     def _session_brp(self, conn: Connection, t_start: float, reached_at_start: int) -> None:
         """Plain BRP: where the robot is, then one TARGETING + TGT_ + MOVE_TO_TARGET cycle per waypoint."""
-        pose = self._robot_position(conn)
+        # some BRP robots report the position only while moving: a first run needs none, a resume does
+        conn.send(position_query())
+        pos = self._await(conn, lambda m: isinstance(m, TransformMessage) and m.device_name == "CURRENT_POSITION", 1.5,
+                          "GET_TRANS CURRENT_POSITION", or_none=True)
+        pose = None if pos is None else np.asarray(pos.matrix, float)
         if pose is None and self.last >= 0:
             raise VCPPError("the robot does not say where it is (no answer to GET_TRANS CURRENT_POSITION): resuming "
                             "needs that; nothing was sent")

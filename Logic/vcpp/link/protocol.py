@@ -28,6 +28,7 @@ import time
 import numpy as np
 
 from .. import defaults
+from ..robot.entry import transform_points
 from .igtl import (
     Message,
     MessageReader,
@@ -44,7 +45,6 @@ from .igtl import (
 PHASES = ("START_UP", "PLANNING", "CALIBRATION", "TARGETING", "MOVE_TO_TARGET", "MANUAL", "STOP", "EMERGENCY")
 # OpenIGTLink status codes (igtlStatusMessage.h)
 STATUS_OK = 1
-STATUS_UNKNOWN_ERROR = 2
 STATUS_CONFIG_ERROR = 10
 STATUS_NOT_READY = 13
 STATUS_HARDWARE_FAILURE = 18
@@ -192,6 +192,11 @@ def pose_rotation(pose: np.ndarray, robot_to_ras: np.ndarray) -> float | None:
 WIRE_TOLERANCE_MM = 1e-3
 
 
+def robot_frame_tip(pose: np.ndarray, robot_to_ras: np.ndarray) -> np.ndarray:
+    """The tip of a RAS pose in the robot frame (mm)."""
+    return transform_points(np.linalg.inv(robot_to_ras), np.asarray(pose, float)[:3, 3])
+
+
 def joints_of_pose(robot, pose: np.ndarray, robot_to_ras: np.ndarray, alpha_now: float) -> np.ndarray | None:
     """The joints that put the tip at ``pose`` (RAS, see :func:`tip_pose`), or None outside the workspace.
 
@@ -201,8 +206,7 @@ def joints_of_pose(robot, pose: np.ndarray, robot_to_ras: np.ndarray, alpha_now:
     pose = np.asarray(pose, float)
     if pose.shape != (4, 4) or not np.all(np.isfinite(pose)):
         return None
-    inv = np.linalg.inv(robot_to_ras)
-    p = inv[:3, :3] @ pose[:3, 3] + inv[:3, 3]
+    p = robot_frame_tip(pose, robot_to_ras)
     if np.hypot(p[0], p[1]) < WIRE_TOLERANCE_MM:
         p[:2] = 0.0
     turn = pose_rotation(pose, robot_to_ras)
