@@ -270,6 +270,14 @@ def move_tips(ws: Workspace, qa: np.ndarray, qb: np.ndarray) -> np.ndarray:
     return transform_points(ws.robot_to_ras, tip_path_points(ws.robot, np.stack([qa, qb]), SAMPLE_MM))
 
 
+def move_voxels_inside(ws: Workspace, cover: "_Cover", qa: np.ndarray, qb: np.ndarray) -> tuple[bool, np.ndarray]:
+    """The nearest voxels of the move's tip samples, and whether every sample lies in the grid and in
+    the margin-shrunk volume (the move keeps the tip inside the margin)."""
+    path = move_tips(ws, qa, qb)
+    vox = cover.voxels_of(path)
+    return len(vox) == len(path) and bool(ws.tips.mask[tuple(vox.T)].all()), vox
+
+
 def prune_waypoints(ws: Workspace, cover: "_Cover", q: np.ndarray, tips: np.ndarray, direct: np.ndarray,
                     target: np.ndarray, jump_mm: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Drop every waypoint whose neighbours can be joined directly without losing a target voxel.
@@ -306,9 +314,7 @@ def prune_waypoints(ws: Workspace, cover: "_Cover", q: np.ndarray, tips: np.ndar
                                      if slide[(x, y)]])
             ok = same_sweep or np.linalg.norm(tips[b] - tips[a]) <= limit
             if ok:
-                path = move_tips(ws, q[a], q[b])
-                vox = cover.voxels_of(path)
-                ok = len(vox) == len(path) and bool(ws.tips.mask[tuple(vox.T)].all())
+                ok, vox = move_voxels_inside(ws, cover, q[a], q[b])
             if ok and len(lost):
                 new_vox = np.unique(vox, axis=0)
                 d = ((cover.centres(lost)[:, None, :] - new_vox[None]) * cover.spacing).reshape(len(lost), -1, 3)
@@ -341,9 +347,10 @@ def path_cover(ws: Workspace, cover: "_Cover", q: np.ndarray, tips: np.ndarray, 
     elsewhere)."""
     if len(q) < 2:
         return cover.covered(cover.voxels_of(tips))
-    short = np.linalg.norm(tips[1:] - tips[:-1], axis=1) <= jump_mm
-    runs = np.asarray(direct, bool) | short
-    runs[runs & ~np.asarray(direct, bool)] = ws.motions_valid(q[:-1][runs & ~direct], q[1:][runs & ~direct])
+    direct = np.asarray(direct, bool)
+    free = ~direct & (np.linalg.norm(tips[1:] - tips[:-1], axis=1) <= jump_mm)
+    runs = direct.copy()
+    runs[free] = ws.motions_valid(q[:-1][free], q[1:][free])
     vox = [cover.voxels_of(tips)]
     for i in np.nonzero(runs)[0]:
         v = cover.voxels_of(move_tips(ws, q[i], q[i + 1]))
@@ -475,8 +482,7 @@ class AspirationPlanner:
         if len(missing) > leave:
             extra = greedy_cover(sets, costs, missing, leave=leave, weights=wp)
             def inside(qa: np.ndarray, qb: np.ndarray) -> bool:
-                vox = cover.voxels_of(move_tips(ws, qa, qb))
-                return bool(ws.tips.mask[tuple(vox.T)].all())
+                return move_voxels_inside(ws, cover, qa, qb)[0]
 
             for i in extra:
                 q_arr, tip_arr, direct_arr = insert_element(robot, q_arr, tip_arr, direct_arr, *element(i), inside=inside)
