@@ -327,9 +327,6 @@ class SimulatedController:
             return
         self.send(conn, status("CURRENT_STATUS", STATUS_OK, 0, phase, f"entered {phase}"))
         target, self.brp_target = self.brp_target, None  # a BRP target is for the MOVE_TO_TARGET right after it
-        if phase != "MOVE_TO_TARGET" and (self.motion is not None or self.queue):
-            self.halt()  # another workphase: the robot does not go on moving toward an old target
-            self.log(event="halt", phase=phase, reason="new workphase", q=self.q.tolist())
         self.phase, self.ready = phase, False
         if phase in ("STOP", "EMERGENCY"):
             self.halt()
@@ -338,6 +335,9 @@ class SimulatedController:
             self.ready = True
             self.send(conn, status(phase, STATUS_OK, 0, "", "robot halted"))
             return
+        if phase != "MOVE_TO_TARGET" and (self.motion is not None or self.queue):
+            self.halt()  # another workphase: the robot does not go on moving toward an old target
+            self.log(event="halt", phase=phase, reason="new workphase", q=self.q.tolist())
         if self.emergency and phase != "START_UP":
             self.send(conn, status(phase, STATUS_NOT_READY, 0, "EMERGENCY", "emergency stop latched: START_UP first"))
             return
@@ -349,8 +349,7 @@ class SimulatedController:
             self.emergency = self._hardware_failed = False
             self.ready = True
             self.send(conn, status(phase, STATUS_OK, 0, "", "robot ready"))
-        elif phase == "MANUAL":  # the operator moves the robot by hand: nothing moves it from here
-            self.halt()
+        elif phase == "MANUAL":  # the operator moves the robot by hand (halted above): nothing moves it from here
             self.ready = True
             self.send(conn, status(phase, STATUS_OK, 0, "", "manual mode: targets are not taken"))
         elif phase in ("PLANNING", "CALIBRATION"):
