@@ -163,10 +163,12 @@ def test_a_utf8_device_name_from_a_peer_keeps_the_connection(controller):
         encode(StringMessage(device_name="Gerät", string="x"))
 
 
-def test_progress_without_a_terminal_is_a_few_lines(plan_file, controller):
+@pytest.mark.parametrize("protocol", ["stream", "brp"])
+def test_progress_without_a_terminal_is_a_few_lines(plan_file, controller, protocol):
     ctl = controller("--time-scale", "0")
-    r = subprocess.run([sys.executable, "-m", "vcpp", "execute", str(plan_file), "--port", str(ctl.port)],
-                       capture_output=True, text=True, timeout=120)
+    # (plain BRP runs a TARGETING and a MOVE_TO_TARGET per waypoint: those are not progress lines)
+    r = subprocess.run([sys.executable, "-m", "vcpp", "execute", str(plan_file), "--port", str(ctl.port),
+                        "--protocol", protocol], capture_output=True, text=True, timeout=120)
     assert r.returncode == 0, r.stderr
     assert "\r" not in r.stderr and len(r.stderr) < 5000 and r.stderr.count("\n") < 60
     assert "100.0 %" in r.stderr

@@ -284,15 +284,18 @@ class PlanExecution:
                 self.journal.write(event="reached", index=j, q=self.q[j].tolist(), t=time.time(), **extra)
         self.last = i
 
-    def _phase(self, conn: Connection, phase: str, timeout: float = 10.0, wait_status: bool | None = None) -> None:
-        """Command a workphase: its ACK, and its STATUS where BRP sends one (``wait_status`` overrides)."""
+    def _phase(self, conn: Connection, phase: str, timeout: float = 10.0, wait_status: bool | None = None,
+               announce: bool = True) -> None:
+        """Command a workphase: its ACK, and its STATUS where BRP sends one (``wait_status`` overrides);
+        ``announce`` reports it as a progress event (not the per-waypoint phases of plain BRP)."""
         self._cmd += 1
         n = self._cmd
         conn.send(command(n, phase))
         self._await(conn, lambda m: isinstance(m, StringMessage) and m.device_name == f"ACK_{n}", timeout, f"{phase} (ACK)")
         if phase in PHASES_WITH_STATUS if wait_status is None else wait_status:
             self._await(conn, lambda m: isinstance(m, StatusMessage) and m.device_name == phase, timeout, phase)
-        self._emit(self._progress("phase", message=phase))
+        if announce:
+            self._emit(self._progress("phase", message=phase))
 
     def _await(self, conn: Connection, pred, timeout: float, what: str, or_none: bool = False):
         """The first message ``pred`` accepts (a STATUS of it must be OK), or with ``or_none`` None when
@@ -446,7 +449,7 @@ class PlanExecution:
             self._check_where_the_robot_is()
         while self.last + 1 < len(self.q):
             i = self.last + 1
-            self._phase(conn, "TARGETING")
+            self._phase(conn, "TARGETING", announce=i == 0)
             pose = tip_pose(self.tips[i], float(self.q[i][2]), self.robot_to_ras)
             conn.send(TransformMessage(device_name=f"TGT_{i}", matrix=pose))
             self._sent_at[i] = time.monotonic()
@@ -457,7 +460,7 @@ class PlanExecution:
             tgt = self._await(conn, lambda m: isinstance(m, TransformMessage) and m.device_name == "TARGET", 10.0,
                               f"waypoint {i} (TARGET)")
             self._check_pose(tgt.matrix, i, "the robot's TARGET")
-            self._phase(conn, "MOVE_TO_TARGET", wait_status=False)
+            self._phase(conn, "MOVE_TO_TARGET", wait_status=False, announce=i == 0)
             move_s = float(self.robot.move_time(self.q[i - 1] if i else self.q[0], self.q[i]))
             self._await(conn, lambda m: isinstance(m, StatusMessage) and m.device_name == "MOVE_TO_TARGET",
                         30.0 + 5.0 * move_s, f"MOVE_TO_TARGET {i}")
