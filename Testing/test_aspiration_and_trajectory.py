@@ -12,7 +12,7 @@ from scipy import ndimage
 
 from conftest import PHANTOMS, ellipsoid, labelmap_of, sphere, write_nrrd_labelmap
 from vcpp.plan.document import PlannerParams, PlanRequest
-from vcpp.planning.aspiration import ball_offsets, greedy_cover, move_tips
+from vcpp.planning.aspiration import LEAVE_FRACTION, ball_offsets, move_tips
 from vcpp.planning.pipeline import plan_prepared, prepare, warm_up
 from vcpp.volume.markups import read_trajectory
 
@@ -28,35 +28,6 @@ def test_ball_offsets_count_the_lattice_points_of_a_ball():
     # anisotropic: 0.5 mm along i doubles the reach in voxels along that axis only
     off = ball_offsets(np.array([0.5, 1.0, 1.0]), 1.0)
     assert off[:, 0].max() == 2 and off[:, 1].max() == 1 and off[:, 2].max() == 1
-
-
-def test_greedy_cover_takes_the_largest_sets_and_stops_when_covered():
-    sets = [np.array([0, 1, 2, 3]), np.array([3, 4]), np.array([4, 5]), np.array([0, 5])]
-    chosen = greedy_cover(sets, np.zeros(4), np.arange(6))
-    assert chosen[0] == 0 and set(chosen) == {0, 2}
-    assert greedy_cover(sets, np.zeros(4), np.arange(6), leave=2) == [0]
-
-
-def test_an_element_is_inserted_where_it_adds_the_least_time_and_never_inside_a_sweep():
-    from vcpp.planning.aspiration import insert_element
-    from vcpp.robot.kinematics import robot_by_name
-
-    robot = robot_by_name("r17")
-    q = np.array([[-200.0, -150.0, 0.0], [-190.0, -150.0, 0.0], [-190.0, -140.0, 0.5]])
-    tips = robot.fk(q)
-    direct = np.array([True, False])  # 0 -> 1 slides along a sweep, 1 -> 2 is a free move
-    # a stop halfway along the free move costs no time there: synchronous moves add up along a line
-    stop = (q[1] + q[2]) / 2
-    q2, t2, d2 = insert_element(robot, q, tips, direct, stop[None], robot.fk(stop)[None])
-    assert np.allclose(q2, [q[0], q[1], stop, q[2]]) and d2.tolist() == [True, False, False]
-    # the same stop at the middle of the sweep would add no time either, but would cut the sweep
-    mid_sweep = (q[0] + q[1]) / 2
-    q3, _, d3 = insert_element(robot, q, tips, direct, mid_sweep[None], robot.fk(mid_sweep)[None])
-    assert not np.allclose(q3[1], mid_sweep) and d3[0]
-    # a sweep appended after the last waypoint: into it free, along it a slide
-    ends = np.array([[-185.0, -140.0, 0.5], [-170.0, -140.0, 0.5]])
-    q4, _, d4 = insert_element(robot, q, tips, direct, ends, robot.fk(ends))
-    assert len(q4) == 5 and len(d4) == 4 and d4[-1] and not d4[-2]
 
 
 @pytest.fixture(scope="module")
@@ -81,49 +52,107 @@ def test_aspiration_plan_keeps_every_rule_and_needs_a_fraction_of_the_stops(case
     mark[tuple(reach.indices[reach.reachable].T)] = True
     target = (ndimage.distance_transform_edt(~mark, sampling=ws.hematoma.spacing) <= 2.0) & ws.hematoma.mask
     m_a, m_v = res["aspiration"].metrics, res["vcpp"].metrics
-    # what the plan sweeps with the tip inside the margin covers the target but for the 0.3 % it may leave
-    assert m_a["swept_coverage_in_margin"] * ws.hematoma.voxels >= target.sum() - 0.003 * ws.hematoma.voxels - 1
+    # what the plan sweeps with the tip inside the margin covers the target but for the share it may leave
+    assert m_a["swept_coverage_in_margin"] * ws.hematoma.voxels >= target.sum() - LEAVE_FRACTION * ws.hematoma.voxels - 1
     assert abs(m_a["swept_coverage_in_margin"] - m_v["swept_coverage_in_margin"]) <= 0.01
     assert m_v["waypoints"] / m_a["waypoints"] >= 8
     assert m_v["est_time_min"] / m_a["est_time_min"] >= 4
 
 
-def test_aspiration_sweeps_keep_the_tip_inside_the_margin(case7_plans):
-    from vcpp.planning.aspiration import AspirationPlanner
+def _reachable_target(prep, radius):
+    """Hematoma voxels within ``radius`` mm of a reachable voxel centre, by a Euclidean distance transform."""
+    ws, reach = prep.workspace, prep.reach
+    mark = np.zeros(ws.hematoma.shape, bool)
+    mark[tuple(reach.indices[reach.reachable].T)] = True
+    return (ndimage.distance_transform_edt(~mark, sampling=ws.hematoma.spacing) <= radius) & ws.hematoma.mask
+
+
+def _inside_margin(ws, ras):
+    ijk = np.rint(ras @ ws.tips.ras_to_ijk[:3, :3].T + ws.tips.ras_to_ijk[:3, 3]).astype(int)  # nearest voxel
+    ok = np.all((ijk >= 0) & (ijk < np.array(ws.tips.shape)), axis=1)
+    return ok.all() and bool(ws.tips.mask[tuple(ijk.T)].all())
+
+
+@pytest.fixture(scope="module")
+def case7_grown(case7_plans):
+    from vcpp.planning.aspiration import _Cover, grow_path
     from vcpp.planning.planner import candidates
+    from vcpp.planning.wavefront import shell_width_mm
 
     req, prep, res = case7_plans
     ws = prep.workspace
-    vo = AspirationPlanner().order(ws, candidates(ws, prep.reach, PlannerParams(planner="aspiration"), 2.0),
-                                   PlannerParams(planner="aspiration"))
-    sweeps = np.nonzero(vo.direct)[0]
-    assert len(sweeps) > 5
-    m = ws.tips.ras_to_ijk
-    for i in sweeps:
-        tips = move_tips(ws, vo.q[i], vo.q[i + 1])
-        ijk = np.rint(tips @ m[:3, :3].T + m[:3, 3]).astype(int)  # nearest voxel, as the margin rule
-        assert ws.tips.mask[tuple(ijk.T)].all()
+    params = PlannerParams(planner="aspiration")
+    cand = candidates(ws, prep.reach, params, 2.0)
+    cover = _Cover(ws, 2.0)
+    target = cover.covered(cover.voxels_of(cand.tips_ras))
+    q, relocations = grow_path(ws, cover, cand, target, 0, shell_width_mm(ws, params.shells), params)
+    return ws, cover, cand, target, q, relocations
 
 
-def test_axial_sweeps_move_the_tip_parallel_to_the_axis_inside_the_margin(case7_plans):
-    from vcpp.planning.aspiration import axial_candidates
-    from vcpp.planning.planner import candidates
-    from vcpp.robot.entry import transform_points
+def test_a_path_grown_to_the_end_sweeps_every_voxel_the_voxel_plan_sweeps_inside_the_margin(case7_plans, case7_grown):
+    from vcpp.planning.metrics import sweep_split
 
     req, prep, res = case7_plans
-    ws = prep.workspace
-    sweeps = axial_candidates(ws, candidates(ws, prep.reach, PlannerParams(planner="aspiration"), 2.0))
-    assert len(sweeps) > 10
-    inv = np.linalg.inv(ws.robot_to_ras)
-    m = ws.tips.ras_to_ijk
-    for qs, tips in sweeps:
-        l1, l2 = ws.robot.lengths(qs)
-        assert np.ptp(l2) < 1e-9 and np.ptp(qs[:, 2]) < 1e-12 and np.all(np.diff(l1) > 0)
-        local = transform_points(inv, tips)  # robot frame: only z changes along the sweep
-        assert np.ptp(local[:, 0]) < 1e-6 and np.ptp(local[:, 1]) < 1e-6
-        assert np.allclose(np.diff(local[:, 2]), np.diff(l1))
-        ijk = np.rint(tips @ m[:3, :3].T + m[:3, 3]).astype(int)
-        assert ws.tips.mask[tuple(ijk.T)].all() and ws.valid(qs).all()
+    ws, cover, cand, target, q, relocations = case7_grown
+    expected = _reachable_target(prep, 2.0)
+    assert len(target) == expected.sum()  # the planner's target is this one
+    _, in_margin, _ = sweep_split(ws, q, 2.0)
+    assert not (expected & ~in_margin).any()
+    assert len(q) < 0.1 * prep.reach.reachable_voxels  # and a tenth of the stops did it
+
+
+def test_grown_moves_keep_the_tip_inside_the_margin_but_for_relocations(case7_grown):
+    ws, cover, cand, target, q, relocations = case7_grown
+    outside = sum(not _inside_margin(ws, move_tips(ws, a, b)) for a, b in zip(q[:-1], q[1:]))
+    assert 0 < relocations < len(q) and outside <= relocations
+    assert ws.valid(q).all()
+
+
+def test_move_gains_count_what_a_move_sweeps_once_and_refuse_moves_leaving_the_margin(case7_grown):
+    from vcpp.planning.aspiration import move_gains
+    from vcpp.planning.metrics import within_radius
+
+    ws, cover, cand, target, q, relocations = case7_grown
+    rng = np.random.default_rng(7)
+    need_ijk = np.argwhere(ws.hematoma.mask)
+    need_ijk = need_ijk[rng.random(len(need_ijk)) < 0.5]  # half the hematoma, at random
+    need = np.zeros(cover.size, bool)
+    need[cover.flat(need_ijk)] = True
+    need_grid = np.zeros(ws.hematoma.shape, bool)
+    need_grid[tuple(need_ijk.T)] = True
+    a = cand.q[0]
+    ends = cand.q[rng.choice(len(cand), 40, replace=False)]
+    gains = move_gains(ws, cover, need, a, ends)
+    assert (gains == -1).any() and (gains > 0).any()
+    for b, g in zip(ends, gains):
+        tips = move_tips(ws, a, b)
+        if not _inside_margin(ws, tips):
+            assert g == -1
+        else:  # a second count: the distance-transform rule of the swept-coverage metric
+            assert g == (within_radius(ws.hematoma, tips, 2.0) & need_grid).sum()
+
+
+def test_joining_drops_a_waypoint_on_the_way_and_keeps_a_detour_that_sweeps_alone(case7_grown):
+    from vcpp.planning.aspiration import prune_waypoints
+
+    ws, cover, cand, target, q, relocations = case7_grown
+    # two consecutive grown waypoints with a direct move inside the margin, and the middle of that move
+    i = next(i for i in range(len(q) - 1) if _inside_margin(ws, move_tips(ws, q[i], q[i + 1]))
+             and np.linalg.norm(ws.robot.fk(q[i]) - ws.robot.fk(q[i + 1])) > 3.0)
+    a, b = q[i], q[i + 1]
+    mid = ws.robot.interpolate(a, b, np.array([0.5]))[0]
+    assert len(prune_waypoints(ws, cover, np.array([a, mid, b]), target, 15.0)) == 2
+    # a stop whose ball holds target voxels the move a -> b misses stays
+    swept = cover.covered(cover.voxels_of(move_tips(ws, a, b)))
+    for c in cand.q[np.argsort(np.linalg.norm(cand.q - mid, axis=1))][5:]:
+        alone = np.setdiff1d(cover.covered(cover.voxels_of(move_tips(ws, c, c))), swept)
+        if len(alone) and all(_inside_margin(ws, move_tips(ws, x, y)) for x, y in ((a, c), (c, b))) and \
+                ws.motions_valid(np.array([a, c]), np.array([c, b])).all():
+            kept = prune_waypoints(ws, cover, np.array([a, c, b]), np.union1d(target, alone), 15.0)
+            assert len(kept) == 3
+            break
+    else:
+        pytest.fail("no detour found")
 
 
 def test_execution_estimate_is_moves_plus_dwell(case7_plans):
