@@ -14,14 +14,15 @@ move at a time instead of choosing stops and ordering them afterwards:
   among those within ``NEAR_BEST`` of the best, the fastest at the velocity limits (rotations are
   what takes the time). This is greedy maximum coverage with the path as the constraint: each
   waypoint is one set, the swept tube of the move into it. Candidates are ranked first by the
-  unswept voxels near their end, then by those along the move (both upper estimates), and only
-  the best ``EXACT_CANDIDATES`` are counted exactly: a step costs milliseconds.
+  unswept voxels around their end (what the move sweeps at least), then by the sum along the move
+  (more than it sweeps), and only the best ``EXACT_CANDIDATES`` are counted exactly: a step costs
+  milliseconds.
 * **Relocation, in VCPP's order.** When no move sweeps ``MIN_GAIN`` voxels, the tip goes to the
   reachable voxel whose suction ball holds the most unswept voxels in the innermost of VCPP's
   shells around the start that still has any (the nearer one on ties): the wavefront decides
   where the path goes next; the moves decide how. (Counting the target shell by shell for the
-  moves too cost 1.2-1.7x the waypoints, measured on the shipped cases: the shells are the paper's
-  device for keeping moves short, which the jump limit does here.)
+  moves too cost 1.7-1.8x the waypoints with the ten shells, measured on the shipped cases: the
+  shells are the paper's device for keeping moves short, which the jump limit does here.)
 * **The tail.** The path ends when at most ``LEAVE_FRACTION`` (0.5 %) of the hematoma's voxels of
   the target are left: the last ones would each need a stop of their own.
 * **Joining.** Every waypoint whose two neighbours can be joined by one direct move (inside the

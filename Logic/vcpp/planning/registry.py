@@ -26,7 +26,7 @@ _REGISTRY: dict[str, tuple[str, str, str]] = {
     "layered": ("vcpp.planning.layered", "LayeredPlanner",
                 "layer-by-layer baseline: layers across the axis, a clockwise spiral in each"),
     "aspiration": ("vcpp.planning.aspiration", "AspirationPlanner",
-                   "stops and sweeps chosen for the suction radius (greedy set cover), in VCPP order"),
+                   "a path grown for the suction radius: each move the one that sweeps the most, relocating in VCPP's shells"),
 }
 
 
