@@ -148,6 +148,19 @@ def test_plan_document_round_trips_and_rejects_damage(tmp_path):
         (tmp_path / "bad.json").write_text(json.dumps(bad))
         with pytest.raises(PlanFileError, match=message):
             load_plan(tmp_path / "bad.json")
+    assert back.swept is None  # a plan without the per-waypoint swept share (older files) reads as before
+    # with it: read back, the same document the encoder writes, and damage named
+    doc.swept = np.array([0.0, 0.1234567891, 0.25])
+    path = doc.write(tmp_path / "swept.json")
+    back = load_plan(path)
+    assert np.allclose(back.swept, [0.0, 0.123457, 0.25], atol=0, rtol=0)
+    raw = json.loads(path.read_text())
+    assert raw == json.loads(json.dumps({**doc.to_dict(), "waypoints": doc.waypoint_dicts()}))
+    for value in ("a", 1.5, -0.1):
+        raw["waypoints"][1]["swept"] = value
+        (tmp_path / "bad.json").write_text(json.dumps(raw))
+        with pytest.raises(PlanFileError, match="'swept'"):
+            load_plan(tmp_path / "bad.json")
 
 
 def test_journal_reader_survives_a_torn_line_and_refuses_another_plan(tmp_path):

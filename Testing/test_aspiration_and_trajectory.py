@@ -155,6 +155,19 @@ def test_joining_drops_a_waypoint_on_the_way_and_keeps_a_detour_that_sweeps_alon
         pytest.fail("no detour found")
 
 
+def test_swept_share_per_waypoint_is_what_the_path_cut_there_sweeps(case7_plans):
+    from vcpp.planning.metrics import swept_by_plan
+
+    req, prep, res = case7_plans
+    ws = prep.workspace
+    for name, out in res.items():
+        q, swept = out.plan.q, out.swept_until
+        assert len(swept) == len(q) and np.all(np.diff(swept) >= 0)
+        assert swept[-1] == pytest.approx(out.metrics["swept_coverage"], abs=1e-12)
+        for k in (0, 1, len(q) // 3, len(q) - 2):  # a second method: the metric's sweep of the path up to k
+            assert swept[k] * ws.hematoma.voxels == pytest.approx(swept_by_plan(ws, q[:k + 1], 2.0).sum(), abs=1e-6)
+
+
 def test_execution_estimate_is_moves_plus_dwell(case7_plans):
     req, prep, res = case7_plans
     r = prep.workspace.robot

@@ -171,7 +171,10 @@ def test_progress_without_a_terminal_is_a_few_lines(plan_file, controller, proto
                         "--protocol", protocol], capture_output=True, text=True, timeout=120)
     assert r.returncode == 0, r.stderr
     assert "\r" not in r.stderr and len(r.stderr) < 5000 and r.stderr.count("\n") < 60
-    assert "100.0 %" in r.stderr
+    last = [line for line in r.stderr.splitlines() if "100.0 %" in line][-1]
+    # the progress reports what the tip path has swept, ending at the plan's swept coverage
+    swept = json.loads(plan_file.read_text())["metrics"]["swept_coverage"]
+    assert f"swept {100 * swept:5.1f} %" in last
 
 
 def test_watchdog_halts_the_robot_when_the_navigation_freezes(plan_file, controller, tmp_path):

@@ -583,7 +583,7 @@ def cmd_execute(args) -> int:
 
     def show(ev):
         if ev.kind == "reached":
-            bar.update(ev.reached, ev.total, f"waypoints  coverage {100 * ev.coverage:5.1f} %  left "
+            bar.update(ev.reached, ev.total, f"waypoints  swept {100 * ev.coverage:5.1f} %  left "
                        + ("--:--" if not np.isfinite(ev.eta_s) else f"{int(ev.eta_s // 60):02d}:{int(ev.eta_s % 60):02d}"))
         elif ev.kind in ("reconnecting", "phase") and not args.quiet:
             bar.close()

@@ -53,7 +53,7 @@ class Progress:
     reached: int = 0  # waypoints done so far
     total: int = 0
     index: int = -1  # plan waypoint index for 'reached'
-    coverage: float = 0.0  # fraction of the hematoma's voxels visited so far
+    coverage: float = 0.0  # share of the hematoma swept up to the last waypoint reached (visited, for older plans)
     eta_s: float = float("nan")
     q: list[float] | None = None
     message: str = ""
@@ -155,8 +155,11 @@ class PlanExecution:
     def _progress(self, kind: str, **kw) -> Progress:
         total = len(self.q)
         done = self.last + 1
-        visits = sum(1 for k in self.kinds[:done] if k != "via")
-        cov = visits / self.voxels if self.voxels else 0.0
+        if self.doc.swept is not None:  # what the plan's tip path has swept up to there
+            cov = float(self.doc.swept[self.last]) if self.last >= 0 else 0.0
+        else:  # a plan without it: the voxels stopped at
+            visits = sum(1 for k in self.kinds[:done] if k != "via")
+            cov = visits / self.voxels if self.voxels else 0.0
         return Progress(kind, reached=done, total=total, coverage=cov, **kw)
 
     def run(self) -> ExecutionReport:

@@ -40,7 +40,7 @@ def plan_document(result: PlanResult) -> PlanDocument:
             "z_out_mm": _finite(ws.z_out),
         },
         shell_width_mm=p.shell_width_mm, metrics=result.metrics, timing=result.timing, notes=list(p.notes),
-        warnings=list(result.warnings))
+        warnings=list(result.warnings), swept=result.swept_until)
 
 
 def _maybe_list(v):

@@ -194,7 +194,9 @@ class PlanDocument:
     """A plan as written to and read from ``plan.json`` (see the module docstring for frames).
 
     Waypoint arrays: ``kind`` (n,) of :data:`KINDS`, ``q`` (n, 3), ``tip_ras`` (n, 3),
-    ``voxel`` (n, 3) int with ``-1`` rows where no voxel is visited.
+    ``voxel`` (n, 3) int with ``-1`` rows where no voxel is visited; ``swept`` (n,), optional: the
+    share of the hematoma's voxels the tip path has swept (the ``swept_coverage`` rule) once it
+    reaches each waypoint, what an execution reports as its progress.
     """
 
     request: Optional[PlanRequest]  # None for a plan made elsewhere that says only how to move
@@ -214,6 +216,7 @@ class PlanDocument:
     warnings: list[str] = field(default_factory=list)
     vcpp_version: str = __version__
     source: str = ""  # the file it was read from, for messages
+    swept: Optional[np.ndarray] = None  # (n,) share of the hematoma swept up to each waypoint, if known
 
     def __len__(self) -> int:
         return len(self.kind)
@@ -260,6 +263,8 @@ class PlanDocument:
             w = {"index": i, "kind": k, "q": qs[i], "tip_ras": tips[i]}
             if visit[i] and k != "via":
                 w["voxel"] = vox[i]
+            if self.swept is not None:
+                w["swept"] = round(float(self.swept[i]), 6)
             out.append(w)
         return out
 
@@ -272,6 +277,7 @@ class PlanDocument:
                 raise PlanFileError(f"the plan has a non-finite {what}: it cannot be written")
         head = json.dumps(self.to_dict(), indent=1, allow_nan=False)
         qs, tips, vox, visit = self.q.tolist(), self.tip_ras.tolist(), self.voxel.tolist(), self.visit_mask.tolist()
+        swept = None if self.swept is None else [round(float(v), 6) for v in self.swept]
         rows = []
         for i, k in enumerate(self.kind):
             q, t = qs[i], tips[i]
@@ -280,6 +286,8 @@ class PlanDocument:
             if visit[i] and k != "via":
                 v = vox[i]
                 row += f', "voxel": [{v[0]}, {v[1]}, {v[2]}]'
+            if swept is not None:
+                row += f', "swept": {swept[i]!r}'
             rows.append(row + "}")
         return head[:-2] + ',\n "waypoints": [\n' + ",\n".join(rows) + "\n ]\n}\n"
 
@@ -319,6 +327,14 @@ class PlanDocument:
         for i, w in enumerate(wps):
             if "voxel" in w:
                 voxel[i] = w["voxel"]
+        swept = None  # optional: the share of the hematoma swept up to each waypoint (older plans lack it)
+        if wps and all("swept" in w for w in wps):
+            try:
+                swept = np.array([w["swept"] for w in wps], float)
+            except (TypeError, ValueError):
+                raise PlanFileError(f"{p}: 'swept' of every waypoint must be a number") from None
+            if not np.all(np.isfinite(swept) & (swept >= 0) & (swept <= 1)):
+                raise PlanFileError(f"{p}: 'swept' of every waypoint must be a share between 0 and 1")
         try:
             robot = Robot.from_dict(doc["robot"])
             robot_to_ras = np.array(doc["robot_to_ras"], float)
@@ -336,7 +352,7 @@ class PlanDocument:
             entry_axis=dict(doc.get("entry_axis") or {}), shell_width_mm=float(doc.get("shell_width_mm") or 0.0),
             metrics=dict(doc.get("metrics") or {}), timing=dict(doc.get("timing") or {}),
             notes=list(doc.get("notes") or []), warnings=list(doc.get("warnings") or []),
-            vcpp_version=str(doc.get("vcpp_version", "")), source=p)
+            vcpp_version=str(doc.get("vcpp_version", "")), source=p, swept=swept)
 
     def inputs(self, what: str) -> PlanRequest:
         """What the plan was made from, needed for ``what``; a clear error for a plan without inputs."""

@@ -126,6 +126,47 @@ def sweep_split(ws: Workspace, q: np.ndarray, radius_mm: float) -> tuple[np.ndar
             float(1.0 - inside.mean()) if len(pts) else 0.0)
 
 
+def swept_until(ws: Workspace, q: np.ndarray, radius_mm: float) -> np.ndarray:
+    """Per waypoint ``i``: the share of the hematoma's voxels swept by the tip path from the first
+    waypoint to waypoint ``i`` (the same rule as ``swept_coverage``: voxels within ``radius_mm`` of the
+    tip sampled at half a voxel, at its nearest voxel centre); the last value is the plan's
+    ``swept_coverage``. What an execution's progress reports as it reaches each waypoint."""
+    grid = ws.hematoma
+    n = len(q)
+    if n == 0 or not grid.voxels:
+        return np.zeros(n)
+    q = np.atleast_2d(q)
+    robot = ws.robot
+    if n == 1:
+        samples, owner = robot.fk(q), np.zeros(1, np.int64)
+    else:
+        counts = np.maximum(motion_instants(robot, q[:-1], q[1:], grid.voxel_size / 2), 2)
+        qs, starts = robot.sample_moves(q[:-1], q[1:], counts)
+        samples = robot.fk(qs)
+        move = np.repeat(np.arange(n - 1), counts)
+        owner = move + (np.arange(len(qs)) != starts[move])  # a move's samples count once its end is reached
+    ijk = np.rint(grid.ras_to_ijk_points(transform_points(ws.robot_to_ras, samples))).astype(np.int64)
+    ok = np.all((ijk >= 0) & (ijk < np.array(grid.shape)), axis=1)
+    flat, owner = np.ravel_multi_index(ijk[ok].T, grid.shape), owner[ok]
+    flat, first = np.unique(flat, return_index=True)  # each sample voxel at the first waypoint reaching it
+    owner = owner[first]
+    off = np.stack(np.meshgrid(*(np.arange(-k, k + 1) for k in
+                                 np.floor(radius_mm / np.asarray(grid.spacing, float)).astype(int)), indexing="ij"),
+                   axis=-1).reshape(-1, 3)
+    off = off[np.linalg.norm(off * grid.spacing, axis=1) <= radius_mm + 1e-9]
+    centres = np.stack(np.unravel_index(flat, grid.shape), axis=1)
+    nb = (centres[:, None, :] + off[None]).reshape(-1, 3)
+    who = np.repeat(owner, len(off))
+    inside = np.all((nb >= 0) & (nb < np.array(grid.shape)), axis=1)
+    nb, who = np.ravel_multi_index(nb[inside].T, grid.shape), who[inside]
+    keep = grid.mask.ravel()[nb]
+    nb, who = nb[keep], who[keep]
+    first = np.full(grid.mask.size, n, np.int64)
+    np.minimum.at(first, nb, who)  # each hematoma voxel at the first waypoint sweeping it
+    per_waypoint = np.bincount(first[first < n], minlength=n)
+    return np.cumsum(per_waypoint) / grid.voxels
+
+
 def within_radius(grid, tip_ras: np.ndarray, radius_mm: float) -> np.ndarray:
     """Voxels of ``grid``'s mask whose centre lies within ``radius_mm`` of one of the RAS points
     (each point taken at its nearest voxel centre)."""
