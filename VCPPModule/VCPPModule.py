@@ -229,7 +229,8 @@ class VCPPModuleWidget(ScriptedLoadableModuleWidget, VTKObservationMixin):
             if ev.total:
                 self.ui.progressBar.maximum = ev.total
                 self.ui.progressBar.value = ev.reached
-            self.ui.statusLabel.text = f"{ev.kind}: {ev.message or f'{ev.reached}/{ev.total} waypoints'}"
+            self.ui.statusLabel.text = (f"{ev.kind}: {ev.message or f'{ev.reached}/{ev.total} waypoints'}, swept "
+                                        f"{100 * ev.coverage:.1f} %")
             if ev.q is not None:
                 self.logic.showRobotAt(self._parameterNode, ev.q)
             if ev.kind in ("done", "stopped", "failed"):

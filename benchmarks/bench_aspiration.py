@@ -2,7 +2,8 @@
 
     python benchmarks/bench_aspiration.py
 
-For aspiration radii 1.5, 2 and 3 mm: waypoints, estimated execution (minutes: moves at the
+On the seven phantoms (5 mm margin) and the seven realistic phantoms (2 mm margin), for
+aspiration radii 1.5, 2 and 3 mm: waypoints, estimated execution (minutes: moves at the
 velocity limits plus a 1 s dwell per visited waypoint, the same model for every planner),
 swept coverage (all of it, and the part swept with the tip inside the safety margin), the
 predicted residual, the share of the tip path closer to the wall than the margin (out %),
@@ -33,11 +34,14 @@ def main() -> None:
             f"{'residual ml':>12}{'out %':>6}{'wp x':>6}{'time x':>7}{'d swept':>8}{'d in-m.':>8}{'plan s':>7}")
     print(head)
     print("-" * len(head))
-    for case in range(1, 8):
-        e, t = read_trajectory(ROOT / "Resources" / "Phantoms" / f"case{case}.trajectory.mrk.json")
+    # the phantoms at the default 5 mm margin, the realistic ones at 2 mm (5 mm leaves nothing of
+    # the thin shapes), as benchmarks/bench_realistic.py plans them
+    cases = [(f"case{c}", ROOT / "Resources" / "Phantoms", {}) for c in range(1, 8)]
+    cases += [(f"real{c}", ROOT / "Resources" / "Phantoms" / "realistic", {"margin_mm": 2.0}) for c in range(1, 8)]
+    for case, folder, kw in cases:
+        e, t = read_trajectory(folder / f"{case}.trajectory.mrk.json")
         for r in (1.5, 2.0, 3.0):
-            req = PlanRequest(str(ROOT / "Resources" / "Phantoms" / f"case{case}.seg.nrrd"), tuple(e), tuple(t),
-                              aspiration_radius_mm=r)
+            req = PlanRequest(str(folder / f"{case}.seg.nrrd"), tuple(e), tuple(t), aspiration_radius_mm=r, **kw)
             prep = prepare(req)
             res = {}
             for planner in ("vcpp", "layered", "aspiration"):
@@ -52,7 +56,7 @@ def main() -> None:
                              f"{100 * (m['swept_coverage'] - v['swept_coverage']):+8.2f}"
                              f"{100 * (m['swept_coverage_in_margin'] - v['swept_coverage_in_margin']):+8.2f}"
                              f"{m['_s']:7.2f}")
-                print(f"{'case' + str(case):<6}{r:5.1f}{planner:>11}{m['waypoints']:7d}{m['est_time_min']:7.1f}"
+                print(f"{case:<6}{r:5.1f}{planner:>11}{m['waypoints']:7d}{m['est_time_min']:7.1f}"
                       f"{100 * m['swept_coverage']:8.1f}{100 * m['swept_coverage_in_margin']:12.1f}"
                       f"{m['residual_ml']:12.2f}{100 * m['tip_path_outside_margin_fraction']:6.1f}{extra}", flush=True)
 

@@ -7,6 +7,10 @@ move at a time instead of choosing stops and ordering them afterwards:
 
 * **The target** is what the voxel-by-voxel plan sweeps with the tip inside the margin: every
   hematoma voxel within ``r`` of a reachable voxel centre (the VCPP plan stops at all of them).
+  VCPP's moves between neighbouring voxels also pass through in-margin voxels next to reachable
+  ones that are not reachable themselves and sweep a little beyond the target from there (up to
+  4 % of it on the small realistic phantoms): those voxels count in a move's gain too, but the path
+  does not go on for them.
 * **Each step** considers the direct moves from the current configuration to the reachable voxel
   centres within ``jump_mm`` whose tip stays inside the margin-shrunk volume all the way (the
   margin is the surgeon's distance from the wall, for the suction as much as for the tip) and
@@ -40,6 +44,7 @@ small by design.
 from __future__ import annotations
 
 import numpy as np
+from scipy import ndimage
 from scipy.signal import fftconvolve
 
 from ..plan.document import PlannerParams
@@ -174,22 +179,26 @@ def move_gains(ws: Workspace, cover: _Cover, need: np.ndarray, qa: np.ndarray, q
 
 
 def grow_path(ws: Workspace, cover: _Cover, cand: Candidates, target: np.ndarray, leave: int, width: float,
-              params: PlannerParams) -> tuple[np.ndarray, int]:
+              params: PlannerParams, extra: np.ndarray | None = None) -> tuple[np.ndarray, int]:
     """The grown path (see the module docstring): waypoint configurations (n, 3), the first the start,
-    and how many of its steps were relocations. ``target``: padded flat voxel indices; ``width``: the
-    VCPP shell width (mm)."""
+    and how many of its steps were relocations. ``target``: padded flat voxel indices, the path ends
+    when at most ``leave`` of them are unswept; ``extra``: voxels that count in a move's gain too,
+    but not in that end; ``width``: the VCPP shell width (mm)."""
     robot = ws.robot
     cur = np.asarray(cand.start_q, float) if cand.start_q is not None else cand.q[cand.start]
     start_tip = transform_points(ws.robot_to_ras, robot.fk(cur[None]))[0]
-    need = np.zeros(cover.size, bool)  # target voxels not swept yet
-    need[target] = True
-    density = cover.density(target)  # unswept target voxels within the radius of each voxel
+    is_target = np.zeros(cover.size, bool)
+    is_target[target] = True
+    need = is_target.copy()  # voxels worth sweeping not swept yet
+    if extra is not None:
+        need[extra] = True
+    density = cover.density(np.nonzero(need)[0])  # unswept voxels within the radius of each voxel
 
     def sweep(vox: np.ndarray) -> int:
         got = vox[need[vox]]
         need[got] = False
         np.subtract.at(density, (got[:, None] - cover.dflat[None]).ravel(), 1)
-        return len(got)
+        return int(is_target[got].sum())
 
     cand_flat = cover.flat(np.clip(cover.nearest(cand.tips_ras), 0, cover.shape - 1))
     cand_shell = np.minimum((np.linalg.norm(cand.tips_ras - start_tip, axis=1) / width).astype(int),
@@ -319,7 +328,13 @@ class AspirationPlanner:
         target = cover.covered(cover.voxels_of(cand.tips_ras))
         width = shell_width_mm(ws, params.shells)
         leave = int(LEAVE_FRACTION * ws.hematoma.voxels)
-        grown, relocations = grow_path(ws, cover, cand, target, leave, width, params)
+        # what VCPP's moves between neighbouring voxels sweep beyond the target (in-margin voxels next
+        # to a reachable one) is worth sweeping too, but the path does not go on for it
+        near = np.zeros(ws.tips.shape, bool)
+        near[tuple(cover.voxels_of(cand.tips_ras).T)] = True
+        near = ndimage.binary_dilation(near, np.ones((3, 3, 3), bool)) & ws.tips.mask
+        extra = np.setdiff1d(cover.covered(np.argwhere(near)), target, assume_unique=True)
+        grown, relocations = grow_path(ws, cover, cand, target, leave, width, params, extra)
         q = prune_waypoints(ws, cover, grown, target, params.jump_mm)
         if cand.start_q is not None:  # the plan puts the robot's configuration first itself
             q = q[1:] if len(q) > 1 else q
