@@ -85,7 +85,10 @@ def case7_grown(case7_plans):
     cand = candidates(ws, prep.reach, params, 2.0)
     cover = _Cover(ws, 2.0)
     target = cover.covered(cover.voxels_of(cand.tips_ras))
-    q, relocations = grow_path(ws, cover, cand, target, 0, shell_width_mm(ws, params.shells), params)
+    # every other hematoma voxel counts in the gains too (most of them out of any reach): the path
+    # still ends once the target is swept
+    extra = np.setdiff1d(cover.flat(np.argwhere(ws.hematoma.mask)), target)
+    q, relocations = grow_path(ws, cover, cand, target, 0, shell_width_mm(ws, params.shells), params, extra)
     return ws, cover, cand, target, q, relocations
 
 

@@ -14,7 +14,7 @@ move at a time instead of choosing stops and ordering them afterwards:
 * **Each step** considers the direct moves from the current configuration to the reachable voxel
   centres within ``jump_mm`` whose tip stays inside the margin-shrunk volume all the way (the
   margin is the surgeon's distance from the wall, for the suction as much as for the tip) and
-  that pass the motion check, and takes the one that sweeps the most still-unswept target voxels;
+  that pass the motion check, and takes the one that sweeps the most still-unswept voxels;
   among those within ``NEAR_BEST`` of the best, the fastest at the velocity limits (rotations are
   what takes the time). This is greedy maximum coverage with the path as the constraint: each
   waypoint is one set, the swept tube of the move into it. Candidates are ranked first by the
@@ -56,8 +56,9 @@ from .workspace import Workspace, motion_instants
 #: Sample spacing along a move (mm): half a voxel, as the tip path's swept-coverage metric uses.
 SAMPLE_MM = 0.5
 #: Share of the hematoma's voxels of the target the path may leave: the tail of a greedy cover is
-#: one stop per voxel or two (measured: within 0.8 percentage points of VCPP's swept coverage with
-#: the tip in the margin on every shipped case, at 1.5 to 3 mm).
+#: one stop per voxel or two (measured at 1.5 to 3 mm: swept coverage with the tip in the margin
+#: within 0.53 percentage points of VCPP's on the seven phantoms, within 1 on the realistic ones
+#: but the 5.5 ml real5 at 3 mm, 1.28 below; half of it leaves case7 at 3 mm 17.5x VCPP's stops).
 LEAVE_FRACTION = 0.005
 #: Candidate moves per step ranked by the unswept voxels near their end (a cheap first cut) ...
 NEAR_END_CANDIDATES = 300
