@@ -12,7 +12,8 @@ from scipy import ndimage
 
 from conftest import PHANTOMS, ellipsoid, labelmap_of, sphere, write_nrrd_labelmap
 from vcpp.plan.document import PlannerParams, PlanRequest
-from vcpp.planning.aspiration import LEAVE_FRACTION, ball_offsets, move_tips
+from vcpp.planning.aspiration import LEAVE_FRACTION, move_tips
+from vcpp.planning.suction import ball_offsets
 from vcpp.planning.pipeline import plan_prepared, prepare, warm_up
 from vcpp.volume.markups import read_trajectory
 
@@ -75,7 +76,8 @@ def _inside_margin(ws, ras):
 
 @pytest.fixture(scope="module")
 def case7_grown(case7_plans):
-    from vcpp.planning.aspiration import _Cover, grow_path
+    from vcpp.planning.aspiration import grow_path
+    from vcpp.planning.suction import SuctionGrid
     from vcpp.planning.planner import candidates
     from vcpp.planning.wavefront import shell_width_mm
 
@@ -83,7 +85,7 @@ def case7_grown(case7_plans):
     ws = prep.workspace
     params = PlannerParams(planner="aspiration")
     cand = candidates(ws, prep.reach, params, 2.0)
-    cover = _Cover(ws, 2.0)
+    cover = SuctionGrid(ws.hematoma, 2.0)
     target = cover.covered(cover.voxels_of(cand.tips_ras))
     # every other hematoma voxel counts in the gains too (most of them out of any reach): the path
     # still ends once the target is swept

@@ -45,11 +45,12 @@ from __future__ import annotations
 
 import numpy as np
 from scipy import ndimage
-from scipy.signal import fftconvolve
 
 from ..plan.document import PlannerParams
 from ..robot.entry import transform_points
+from .metrics import tip_path_points
 from .planner import Candidates, VisitOrder
+from .suction import SuctionGrid
 from .wavefront import shell_width_mm
 from .workspace import Workspace, motion_instants
 
@@ -70,75 +71,12 @@ NEAR_BEST = 0.9
 MIN_GAIN = 4
 
 
-def ball_offsets(spacing: np.ndarray, radius_mm: float) -> np.ndarray:
-    """Integer voxel offsets whose centre lies within ``radius_mm`` of the origin voxel's centre."""
-    n = np.floor(radius_mm / np.asarray(spacing, float)).astype(int)
-    g = np.stack(np.meshgrid(*(np.arange(-k, k + 1) for k in n), indexing="ij"), axis=-1).reshape(-1, 3)
-    return g[np.linalg.norm(g * spacing, axis=1) <= radius_mm + 1e-9]
-
-
-class _Cover:
-    """What the suction at given voxels sweeps, as flat indices into the hematoma grid padded by the
-    ball's reach, so a ball is one vector of index offsets (no bounds checks per voxel)."""
-
-    def __init__(self, ws: Workspace, radius_mm: float):
-        self.shape = np.array(ws.hematoma.shape)
-        self.spacing = np.asarray(ws.hematoma.spacing, float)
-        self.radius = float(radius_mm)
-        self.offsets = ball_offsets(self.spacing, radius_mm)
-        self.pad = np.abs(self.offsets).max(axis=0) if len(self.offsets) else np.zeros(3, int)
-        self.pshape = self.shape + 2 * self.pad
-        self.pmask = np.pad(ws.hematoma.mask, [(int(p), int(p)) for p in self.pad]).ravel()
-        self.strides = np.array([self.pshape[1] * self.pshape[2], self.pshape[2], 1], np.int64)
-        self.dflat = self.offsets @ self.strides
-        self.size = int(np.prod(self.pshape))
-        self.ras_to_ijk = ws.hematoma.ras_to_ijk
-        self._seen = np.zeros(self.size, np.int64)  # scratch for de-duplicating without sorting
-
-    def nearest(self, ras: np.ndarray) -> np.ndarray:
-        """Nearest-voxel indices (n, 3) of RAS points, unclipped."""
-        return np.rint(ras @ self.ras_to_ijk[:3, :3].T + self.ras_to_ijk[:3, 3]).astype(np.int64)
-
-    def voxels_of(self, ras: np.ndarray) -> np.ndarray:
-        """Nearest-voxel indices (n, 3) of RAS points, those inside the grid."""
-        ijk = self.nearest(ras)
-        return ijk[np.all((ijk >= 0) & (ijk < self.shape), axis=1)]
-
-    def flat(self, ijk: np.ndarray) -> np.ndarray:
-        return (np.asarray(ijk, np.int64) + self.pad) @ self.strides
-
-    def centres(self, flat: np.ndarray) -> np.ndarray:
-        """Unpadded voxel indices (n, 3) of padded flat indices."""
-        return np.stack(np.unravel_index(flat, tuple(self.pshape)), axis=1) - self.pad
-
-    def covered(self, ijk: np.ndarray) -> np.ndarray:
-        """Hematoma voxels (padded flat indices) within the radius of the voxels ``ijk`` (the metric's rule)."""
-        if not len(ijk):
-            return np.zeros(0, np.int64)
-        c = (self.flat(ijk)[:, None] + self.dflat[None]).ravel()
-        c = c[self.pmask[c]]
-        # one of each index: the last write of its position wins (linear, where np.unique sorts)
-        pos = np.arange(len(c))
-        self._seen[c] = pos
-        return np.sort(c[self._seen[c] == pos])
-
-    def density(self, flat: np.ndarray) -> np.ndarray:
-        """Per voxel of the padded grid: how many of the voxels ``flat`` lie within the radius of it."""
-        grid = np.zeros(self.size)
-        grid[flat] = 1.0
-        ball = np.zeros(tuple(2 * self.pad + 1))
-        ball[tuple((self.offsets + self.pad).T)] = 1.0
-        return np.rint(fftconvolve(grid.reshape(tuple(self.pshape)), ball, mode="same")).astype(np.int64).ravel()
-
-
 def move_tips(ws: Workspace, qa: np.ndarray, qb: np.ndarray) -> np.ndarray:
     """RAS tip samples of the synchronous move ``qa -> qb``, at most ``SAMPLE_MM`` apart."""
-    from .metrics import tip_path_points
-
     return transform_points(ws.robot_to_ras, tip_path_points(ws.robot, np.stack([qa, qb]), SAMPLE_MM))
 
 
-def move_voxels_inside(ws: Workspace, cover: _Cover, qa: np.ndarray, qb: np.ndarray) -> tuple[bool, np.ndarray]:
+def move_voxels_inside(ws: Workspace, cover: SuctionGrid, qa: np.ndarray, qb: np.ndarray) -> tuple[bool, np.ndarray]:
     """The nearest voxels of the move's tip samples, and whether every sample lies in the grid and in
     the margin-shrunk volume (the move keeps the tip inside the margin)."""
     path = move_tips(ws, qa, qb)
@@ -146,7 +84,7 @@ def move_voxels_inside(ws: Workspace, cover: _Cover, qa: np.ndarray, qb: np.ndar
     return len(vox) == len(path) and bool(ws.tips.mask[tuple(vox.T)].all()), vox
 
 
-def sample_moves(ws: Workspace, cover: _Cover, qa: np.ndarray, qb: np.ndarray, step: float):
+def sample_moves(ws: Workspace, cover: SuctionGrid, qa: np.ndarray, qb: np.ndarray, step: float):
     """The moves ``qa -> qb[i]`` sampled at most ``step`` mm apart: the samples' nearest voxels (padded
     flat indices), how many samples each move has, where each move's samples start, and whether each
     move keeps the tip inside the margin-shrunk volume at every sample."""
@@ -161,7 +99,7 @@ def sample_moves(ws: Workspace, cover: _Cover, qa: np.ndarray, qb: np.ndarray, s
     return cover.flat(np.clip(ijk, 0, cover.shape - 1)), counts, starts, np.logical_and.reduceat(inside, starts)
 
 
-def move_gains(ws: Workspace, cover: _Cover, need: np.ndarray, qa: np.ndarray, qb: np.ndarray) -> np.ndarray:
+def move_gains(ws: Workspace, cover: SuctionGrid, need: np.ndarray, qa: np.ndarray, qb: np.ndarray) -> np.ndarray:
     """How many voxels marked in ``need`` (padded flat) each move ``qa -> qb[i]`` sweeps, each counted
     once; -1 for a move whose tip leaves the margin-shrunk volume."""
     flat, counts, _, inside = sample_moves(ws, cover, qa, qb, SAMPLE_MM)
@@ -179,7 +117,7 @@ def move_gains(ws: Workspace, cover: _Cover, need: np.ndarray, qa: np.ndarray, q
     return gain
 
 
-def grow_path(ws: Workspace, cover: _Cover, cand: Candidates, target: np.ndarray, leave: int, width: float,
+def grow_path(ws: Workspace, cover: SuctionGrid, cand: Candidates, target: np.ndarray, leave: int, width: float,
               params: PlannerParams, extra: np.ndarray | None = None) -> tuple[np.ndarray, int]:
     """The grown path (see the module docstring): waypoint configurations (n, 3), the first the start,
     and how many of its steps were relocations. ``target``: padded flat voxel indices, the path ends
@@ -252,7 +190,7 @@ def grow_path(ws: Workspace, cover: _Cover, cand: Candidates, target: np.ndarray
     return np.array(path), relocations
 
 
-def move_covers(ws: Workspace, cover: _Cover, q: np.ndarray, tips: np.ndarray, jump_mm: float) -> list[np.ndarray]:
+def move_covers(ws: Workspace, cover: SuctionGrid, q: np.ndarray, tips: np.ndarray, jump_mm: float) -> list[np.ndarray]:
     """Per move of the path: the hematoma voxels (padded flat indices) it sweeps with the tip inside the
     margin if it runs directly (within ``jump_mm``, passing the motion check); nothing for a move that
     will go through vias (they sweep elsewhere)."""
@@ -268,7 +206,7 @@ def move_covers(ws: Workspace, cover: _Cover, q: np.ndarray, tips: np.ndarray, j
     return out
 
 
-def prune_waypoints(ws: Workspace, cover: _Cover, q: np.ndarray, target: np.ndarray,
+def prune_waypoints(ws: Workspace, cover: SuctionGrid, q: np.ndarray, target: np.ndarray,
                     jump_mm: float) -> np.ndarray:
     """Drop every waypoint whose neighbours can be joined directly without losing a target voxel.
 
@@ -325,7 +263,7 @@ class AspirationPlanner:
     name = "aspiration"
 
     def order(self, ws: Workspace, cand: Candidates, params: PlannerParams) -> VisitOrder:
-        cover = _Cover(ws, cand.aspiration_radius_mm)
+        cover = SuctionGrid(ws.hematoma, cand.aspiration_radius_mm)
         target = cover.covered(cover.voxels_of(cand.tips_ras))
         width = shell_width_mm(ws, params.shells)
         leave = int(LEAVE_FRACTION * ws.hematoma.voxels)

@@ -31,6 +31,7 @@ from scipy import ndimage
 from .. import defaults
 from ..robot.entry import transform_points
 from .planner import Plan
+from .suction import SuctionGrid
 from ..robot.checks import path_length
 from .workspace import Reachability, Workspace, motion_instants
 
@@ -145,21 +146,15 @@ def swept_until(ws: Workspace, q: np.ndarray, radius_mm: float) -> np.ndarray:
         samples = robot.fk(qs)
         move = np.repeat(np.arange(n - 1), counts)
         owner = move + (np.arange(len(qs)) != starts[move])  # a move's samples count once its end is reached
-    ijk = np.rint(grid.ras_to_ijk_points(transform_points(ws.robot_to_ras, samples))).astype(np.int64)
-    ok = np.all((ijk >= 0) & (ijk < np.array(grid.shape)), axis=1)
-    # flat indices into the grid padded by the ball's reach: a ball is one vector of index offsets
-    reach = np.floor(radius_mm / np.asarray(grid.spacing, float)).astype(int)
-    off = np.stack(np.meshgrid(*(np.arange(-k, k + 1) for k in reach), indexing="ij"), axis=-1).reshape(-1, 3)
-    off = off[np.linalg.norm(off * grid.spacing, axis=1) <= radius_mm + 1e-9]
-    pshape = np.array(grid.shape) + 2 * reach
-    strides = np.array([pshape[1] * pshape[2], pshape[2], 1], np.int64)
-    flat, owner = (ijk[ok] + reach) @ strides, owner[ok]
-    flat, first = np.unique(flat, return_index=True)  # each sample voxel at the first waypoint reaching it
-    owner = owner[first]
-    nb = (flat[:, None] + (off @ strides)[None]).ravel()
-    who = np.repeat(owner, len(off))
-    keep = np.pad(grid.mask, [(int(k), int(k)) for k in reach]).ravel()[nb]
-    first = np.full(int(np.prod(pshape)), n, np.int64)
+    ball = SuctionGrid(grid, radius_mm)
+    ijk = ball.nearest(transform_points(ws.robot_to_ras, samples))
+    ok = np.all((ijk >= 0) & (ijk < ball.shape), axis=1)
+    flat, first = np.unique(ball.flat(ijk[ok]), return_index=True)  # each sample voxel at the first waypoint reaching it
+    owner = owner[ok][first]
+    nb = (flat[:, None] + ball.dflat[None]).ravel()
+    who = np.repeat(owner, len(ball.dflat))
+    keep = ball.pmask[nb]
+    first = np.full(ball.size, n, np.int64)
     np.minimum.at(first, nb[keep], who[keep])  # each hematoma voxel at the first waypoint sweeping it
     per_waypoint = np.bincount(first[first < n], minlength=n)
     return np.cumsum(per_waypoint) / grid.voxels
