@@ -275,7 +275,7 @@ def test_cli_info_json():
         (["info", "{seg}", "--segment", "Nope"], "not found"),
         (["info", "{seg}", "--margin", "40"], "leaves nothing"),
         (["plan", "{seg}", "--entry", "0,0,0", "--out", "{out}"], "trajectory is missing"),
-        (["plan", "{seg}", "--trajectory", "{traj}", "--out", "{flat}"], "File exists"),
+        (["plan", "{seg}", "--trajectory", "{traj}", "--out", "{flat}"], "is an existing file"),
         (["plan", "{seg}", "--trajectory", "{traj}", "--aspiration-radius", "-2", "--out", "{out}"],
          "--aspiration-radius must be a non-negative"),
         (["plan", "{seg}", "--trajectory", "{traj}", "--aspiration-radius", "nan", "--out", "{out}"],

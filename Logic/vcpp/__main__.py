@@ -2,6 +2,10 @@
 
 import sys
 
-from .cli import main
+try:
+    from .cli import main
+except KeyboardInterrupt:  # Ctrl-C while the command line itself is still being imported
+    print("vcpp: interrupted", file=sys.stderr)
+    sys.exit(130)
 
 sys.exit(main())

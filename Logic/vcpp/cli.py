@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import signal
 import sys
 import time
 from pathlib import Path
@@ -16,7 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from . import __version__, defaults
-from .errors import VCPPError
+from .errors import OutputExistsError, VCPPError
 from .planning.registry import planner_names, planner_summary
 
 EXIT_CODES = """exit codes:
@@ -275,7 +276,8 @@ def cmd_plan(args) -> int:
     request = _request(args, planners[0])
     from .progress import ProgressReporter
 
-    made = plan_and_write(request, planners, args.out, tube_at=args.tube_at, progress=ProgressReporter())
+    made = plan_and_write(request, planners, args.out, tube_at=args.tube_at, progress=ProgressReporter(),
+                          replace_existing=args.force)
     results = made.results
     for w in results[0].warnings:
         print(f"warning: {w}", file=sys.stderr)
@@ -317,7 +319,7 @@ def cmd_demo(args) -> int:
     request = PlanRequest(str(case), tuple(entry), tuple(target), robot=resolve_robot(args.tube),
                           params=PlannerParams(seed=args.seed))
     planners = ["vcpp", "layered", "aspiration"]
-    made = plan_and_write(request, planners, out)
+    made = plan_and_write(request, planners, out, replace_existing=True)  # the demo's folder is its own
     prep = made.results[0].prepared
     lv, mr = prep.loaded, prep.margin
     print(f"hematoma {lv.grid.volume_ml:.2f} ml ({lv.grid.voxels} voxels of {lv.grid.voxel_size:g} mm), source "
@@ -514,6 +516,9 @@ def cmd_trajectory(args) -> int:
         raise VCPPError("give the reference entry point --entry R,A,S (the cone is around it), or --entry-region FILE")
     if args.best < 0:
         raise VCPPError(f"--plans must be 0 or more, got {args.best}")
+    from .atomic import check_output_folder
+
+    check_output_folder(args.out, args.force)  # before the search, not after it
     target = args.target
     tubes = parse_tubes(args.tubes)
     # the reference trajectory: the given entry (or the centre of the entry region) to the target
@@ -556,7 +561,7 @@ def cmd_trajectory(args) -> int:
     for i, c in enumerate(ok[:args.best]):
         preq = replace(req, entry_ras=tuple(c.entry_ras), target_ras=tuple(c.target_ras), robot=_robot_named(c.tube),
                        params=PlannerParams(planner=args.planner))
-        made = plan_and_write(preq, [args.planner], Path(args.out) / f"plan_{i + 1}")
+        made = plan_and_write(preq, [args.planner], Path(args.out) / f"plan_{i + 1}", replace_existing=True)
         m = made.results[0].metrics
         print(f"plan {i + 1}: {m['waypoints']} waypoints, about {m['est_time_min']:.0f} min, predicted residual "
               f"{m['residual_ml']:.2f} ml ({res.hematoma_ml * (1 - m['swept_coverage_in_margin']):.2f} ml counting only "
@@ -609,7 +614,9 @@ def cmd_execute(args) -> int:
         while ex.wait(0.2) is None:
             pass
     finally:
-        signal.signal(signal.SIGINT, previous)
+        # the command's work is done (or refused): as a program, a late Ctrl-C changes nothing now;
+        # called as a function, the caller's handler is back
+        signal.signal(signal.SIGINT, signal.SIG_IGN if argv is None else previous)
     bar.close()
     r = ex.report
     link = {"stream": "streaming extension", "brp": "plain BRP"}.get(r.protocol, "no session")
@@ -682,6 +689,7 @@ def _add_planner(p: argparse.ArgumentParser) -> None:
     p.add_argument("--tube-at", type=int, action="append",
                    help="waypoint index to draw the tube at in path.vtp (repeatable; default the first and last)")
     p.add_argument("--out", required=True, help="output folder (created if needed)")
+    p.add_argument("--force", action="store_true", help="replace an earlier plan's output folder at --out")
 
 
 def _planner_help() -> str:
@@ -825,6 +833,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--plans", dest="best", type=int, default=3, help="full plans (and markups lines) for the best N")
     p.add_argument("--planner", default="aspiration", help=f"planner of those plans. {_planner_help()}")
     p.add_argument("--out", required=True, help="output folder")
+    p.add_argument("--force", action="store_true", help="replace an earlier search's output folder at --out")
     p.set_defaults(func=cmd_trajectory)
 
     p = command("execute", "send a plan to the robot controller over OpenIGTLink and monitor it")
@@ -882,8 +891,24 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    interrupted = []
+    previous = signal.getsignal(signal.SIGINT)
+
+    def on_sigint(signum, frame):
+        # remember Ctrl-C: one arriving inside an import surfaces as an ImportError, not a KeyboardInterrupt
+        interrupted.append(signum)
+        raise KeyboardInterrupt
+
+    if previous is signal.default_int_handler:
+        signal.signal(signal.SIGINT, on_sigint)
     try:
         return int(args.func(args) or 0)
+    except KeyboardInterrupt:
+        print("vcpp: interrupted", file=sys.stderr)
+        return 130
+    except OutputExistsError as exc:
+        print(f"vcpp: error: {exc} (--force replaces it)", file=sys.stderr)
+        return 2
     except VCPPError as exc:
         print(f"vcpp: error: {exc}", file=sys.stderr)
         return 2
@@ -891,9 +916,15 @@ def main(argv: list[str] | None = None) -> int:
         where = f" ({exc.filename})" if getattr(exc, "filename", None) else ""
         print(f"vcpp: error: {exc.strerror or exc}{where}: check the paths and permissions", file=sys.stderr)
         return 2
-    except KeyboardInterrupt:
-        print("vcpp: interrupted", file=sys.stderr)
-        return 130
+    except Exception:
+        if interrupted:
+            print("vcpp: interrupted", file=sys.stderr)
+            return 130
+        raise
+    finally:
+        # the command's work is done (or refused): as a program, a late Ctrl-C changes nothing now;
+        # called as a function, the caller's handler is back
+        signal.signal(signal.SIGINT, signal.SIG_IGN if argv is None else previous)
 
 
 if __name__ == "__main__":  # pragma: no cover

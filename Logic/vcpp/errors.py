@@ -24,4 +24,9 @@ class NothingLeftError(VCPPError):
     this as the result "nothing left to plan", a first plan as an error."""
 
 
-__all__ = ["VCPPError", "PlanFileError", "JournalError", "NothingLeftError"]
+class OutputExistsError(VCPPError):
+    """The output folder already holds an earlier output set: the caller may choose to replace it
+    (the command line's ``--force``) or to name another folder."""
+
+
+__all__ = ["VCPPError", "PlanFileError", "JournalError", "NothingLeftError", "OutputExistsError"]

@@ -30,15 +30,31 @@ class PlannedFiles:
 
 
 def plan_and_write(request: PlanRequest, planners: list[str], out_dir: str | os.PathLike,
-                   tube_at: Optional[list[int]] = None, progress: Optional[ProgressReporter] = None) -> PlannedFiles:
+                   tube_at: Optional[list[int]] = None, progress: Optional[ProgressReporter] = None,
+                   replace_existing: bool = False) -> PlannedFiles:
     """Prepare once, plan with every named planner, write each plan's files into ``out_dir``
     (prefixed by the planner's name when there are several) and, for several, one picture
-    of all paths side by side. ``progress`` is told of every step (planning and each file)."""
-    from .outputs.files import write_outputs
-    from .outputs.render import plot_plans
+    of all paths side by side. ``progress`` is told of every step (planning and each file).
+
+    The files are one output set: staged beside ``out_dir`` and swapped in at the end (see
+    :func:`vcpp.atomic.staged_folder`); ``out_dir`` is checked before any planning, and an earlier
+    output set there is replaced only with ``replace_existing``."""
+    from .atomic import check_output_folder, staged_folder
+
+    check_output_folder(out_dir, replace_existing)  # before the planning, not after it
+    report = progress or ProgressReporter(enabled=False)
+    results, warm_s = _plan_all(request, planners, report)
+    final = Path(out_dir)
+    with staged_folder(out_dir, replace_existing) as stage:
+        made = _write_all(results, planners, stage, tube_at, report, warm_s)
+    # the files by their final names, once the set is in place
+    moved = [{k: final / v.name for k, v in files.items()} for files in made.files]
+    return PlannedFiles(made.results, moved, None if made.overview_picture is None else final / made.overview_picture.name)
+
+
+def _plan_all(request: PlanRequest, planners: list[str], report: ProgressReporter) -> tuple[list, float]:
     from .planning.pipeline import plan_prepared, prepare, warm_up
 
-    report = progress or ProgressReporter(enabled=False)
     steps = 1 + len(planners) * 8 + (len(planners) > 1)
     report.update(0, steps, "loading the compiled kernels", force=True)
     t0 = time.perf_counter()
@@ -50,7 +66,15 @@ def plan_and_write(request: PlanRequest, planners: list[str], out_dir: str | os.
     for n, name in enumerate(planners):
         report.update(1 + n, steps, f"planning ({name})", force=True)
         results.append(plan_prepared(request, prep, replace(request.params, planner=name)))
-    out = Path(out_dir)
+    return results, warm_s
+
+
+def _write_all(results: list, planners: list[str], out: Path, tube_at: Optional[list[int]],
+               report: ProgressReporter, warm_s: float) -> PlannedFiles:
+    from .outputs.files import write_outputs
+    from .outputs.render import plot_plans
+
+    steps = 1 + len(planners) * 8 + (len(planners) > 1)
     written = []
     for n, r in enumerate(results):
         r.timing["warm_up_s"] = warm_s  # beside, never inside, planning_time_s
