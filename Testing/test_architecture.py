@@ -23,14 +23,12 @@ def _module_name(path: Path) -> str:
 
 
 def _imports(path: Path) -> set[str]:
-    """Every vcpp module ``path`` imports, at module level or inside functions (absolute names)."""
+    """Every vcpp module ``path`` imports, at module level, inside functions or for type checkers
+    (``TYPE_CHECKING``: a type a module names is a dependency a reader follows), as absolute names."""
     name = _module_name(path)
     package = name if path.name == "__init__.py" else name.rsplit(".", 1)[0]
     out = set()
     tree = ast.parse(path.read_text())
-    for node in ast.walk(tree):  # imports only for type checkers never run
-        if isinstance(node, ast.If) and isinstance(node.test, ast.Name) and node.test.id == "TYPE_CHECKING":
-            node.body = []
     for node in ast.walk(tree):
         if isinstance(node, ast.ImportFrom):
             if node.level:
@@ -68,6 +66,44 @@ def test_no_import_cycles_between_modules():
             visit(m, [m])
 
 
+#: The floors of the package, lowest first: a module imports only from its own package or from
+#: packages on lower floors (the data flow of the README, one direction).
+FLOORS = [
+    {"errors", "defaults"},
+    {"__init__", "atomic", "progress", "jit"},
+    {"volume", "robot"},
+    {"plan"},
+    {"planning", "link"},
+    {"outputs", "trajectory"},
+    {"margins", "postop", "study"},
+    {"workflows"},
+    {"cli"},
+    {"__main__"},
+]
+
+
+def _floor(module: str) -> tuple[int, str]:
+    top = module.split(".")[1] if "." in module else "__init__"
+    for n, floor in enumerate(FLOORS):
+        if top in floor:
+            return n, top
+    raise AssertionError(f"{module} is on no floor: add its package to FLOORS")
+
+
+def test_no_import_runs_up_or_across_the_floors():
+    modules = {_module_name(p): p for p in PKG.rglob("*.py")}
+    wrong = []
+    for m, p in modules.items():
+        fm, pm = _floor(m)
+        for i in _imports(p):
+            if i not in modules:
+                continue
+            fi, pi = _floor(i)
+            if pi != pm and fi >= fm:
+                wrong.append(f"{m} -> {i}")
+    assert not wrong, "imports from a floor to one not below it: " + ", ".join(sorted(wrong))
+
+
 def test_executing_a_plan_loads_no_planner_numba_scipy_or_matplotlib():
     code = ("import sys, vcpp.link.execution, vcpp.link.controller, vcpp.plan.document, vcpp.plan.journal; "
             "print(sorted(sys.modules))")
@@ -83,12 +119,12 @@ class ReversedLayers:
 
     name = "reversed"
 
-    def order(self, ws, cand, params):
+    def plan_stops(self, ws, cand, params):
+        from vcpp.planning.interface import Stops
         from vcpp.planning.layered import LayeredPlanner
 
-        vo = LayeredPlanner().order(ws, cand, params)
-        vo.order = vo.order[::-1].copy()
-        return vo
+        s = LayeredPlanner().plan_stops(ws, cand, params)
+        return Stops(s.q[::-1].copy(), s.tips_ras[::-1].copy(), s.voxel[::-1].copy())
 
 
 def test_a_new_planner_is_one_class_and_one_registration(monkeypatch, tmp_path):
@@ -117,7 +153,7 @@ def test_a_new_planner_is_one_class_and_one_registration(monkeypatch, tmp_path):
     plan_help = " ".join(build_parser()._subparsers._group_actions[0].choices["plan"].format_help().split())
     assert "reversed: layered, backwards" in plan_help
     with pytest.raises(Exception, match="unknown planner 'nope'"):
-        PlannerParams(planner="nope")
+        plan_prepared(req, prep, PlannerParams(planner="nope"))
 
 
 def test_plan_document_round_trips_and_rejects_damage(tmp_path):

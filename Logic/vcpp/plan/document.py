@@ -49,7 +49,8 @@ def _vec3(v: Any, what: str) -> Optional[Vec3]:
 class PlannerParams:
     """Planner parameters with the paper's defaults (lengths in mm, RAS points).
 
-    ``planner`` names a registered planner (:mod:`vcpp.planning.registry`); ``start_ras`` /
+    ``planner`` names a registered planner (:mod:`vcpp.planning.registry`, which checks the name
+    when the plan is made); ``start_ras`` /
     ``final_ras`` pick the voxels nearest those points as first / last; ``start_q`` starts
     from a robot configuration instead (re-planning from where the robot is).
     """
@@ -64,9 +65,9 @@ class PlannerParams:
     start_q: Optional[Vec3] = None
 
     def __post_init__(self) -> None:
-        from ..planning.registry import check_planner_name  # names only: imports no planner
-
-        check_planner_name(self.planner)
+        # the planner's name is checked where planners are known (the planning floor), not here
+        if not isinstance(self.planner, str) or not self.planner:
+            raise VCPPError(f"the planner must be named, got {self.planner!r}")
         w = np.asarray(self.weights, float)
         if w.shape != (3,) or np.any(w < 0) or not np.all(np.isfinite(w)) or w.sum() <= 0:
             raise VCPPError(f"--weights must be three non-negative numbers, not all zero, got {self.weights}")

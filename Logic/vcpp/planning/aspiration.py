@@ -49,7 +49,7 @@ from scipy import ndimage
 from ..plan.document import PlannerParams
 from ..robot.entry import transform_points
 from .metrics import tip_path_points
-from .planner import Candidates, VisitOrder
+from .interface import Candidates, Stops
 from .suction import SuctionGrid
 from .wavefront import shell_width_mm
 from .workspace import Workspace, motion_instants
@@ -262,7 +262,7 @@ class AspirationPlanner:
 
     name = "aspiration"
 
-    def order(self, ws: Workspace, cand: Candidates, params: PlannerParams) -> VisitOrder:
+    def plan_stops(self, ws: Workspace, cand: Candidates, params: PlannerParams) -> Stops:
         cover = SuctionGrid(ws.hematoma, cand.aspiration_radius_mm)
         target = cover.covered(cover.voxels_of(cand.tips_ras))
         width = shell_width_mm(ws, params.shells)
@@ -282,5 +282,4 @@ class AspirationPlanner:
         notes = [f"aspiration planner: a path of {len(grown)} waypoints ({relocations} of them relocations) sweeps "
                  f"the {len(target)} voxels within {cand.aspiration_radius_mm:g} mm of a reachable tip but for at most "
                  f"{leave}; {len(q)} waypoints after joining"]
-        return VisitOrder(np.zeros(0, np.int64), cand.q[:, 2].copy(), width, notes,
-                          q=q, tips_ras=tips, voxel=ijk, direct=np.zeros(max(len(q) - 1, 0), bool))
+        return Stops(q, tips, ijk, direct=np.zeros(max(len(q) - 1, 0), bool), shell_width_mm=width, notes=notes)

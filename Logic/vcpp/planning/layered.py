@@ -11,7 +11,7 @@ import numpy as np
 
 from ..plan.document import PlannerParams
 from ..robot.entry import transform_points
-from .planner import Candidates, VisitOrder, keep_alpha_on_axis
+from .interface import Candidates, Stops, keep_alpha_on_axis, stops_in_order
 from .workspace import Workspace
 
 
@@ -31,9 +31,9 @@ class LayeredPlanner:
 
     name = "layered"
 
-    def order(self, ws: Workspace, cand: Candidates, params: PlannerParams) -> VisitOrder:
+    def plan_stops(self, ws: Workspace, cand: Candidates, params: PlannerParams) -> Stops:
         order = layered_order(ws, cand.tips_ras)
-        if cand.final is not None:
+        if cand.final is not None and len(order) > 1:
             order = order[order != cand.final]
         alpha0 = cand.q[order[0], 2] if cand.start_q is None else float(cand.start_q[2])
-        return VisitOrder(order, keep_alpha_on_axis(order, cand.q[:, 2], cand.on_axis, alpha0))
+        return stops_in_order(cand, order, keep_alpha_on_axis(order, cand.q[:, 2], cand.on_axis, alpha0))

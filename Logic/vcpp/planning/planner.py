@@ -1,8 +1,7 @@
-"""The planner interface, the plan it produces, and the motion assembly every planner shares.
+"""The plan a planner's stops become, and the motion assembly every planner shares.
 
-A planner (one module each, registered in :mod:`.registry`) only decides the **visiting
-order** of the reachable voxels (:class:`Candidates`) and the rotation to use at each: see
-:class:`Planner`. Everything else is common and lives here: choosing the candidates, the
+A planner (one module each, registered in :mod:`.registry`, its interface in :mod:`.interface`)
+decides the **stops** covering the reachable voxels. Everything else is common and lives here: choosing the candidates, the
 start (the voxel nearest the centroid or ``start_ras``, or the robot's configuration
 ``start_q``) and the optional final voxel, and the motion assembly: a move whose tip jump
 exceeds ``jump_mm`` (15 mm) or whose direct synchronous motion fails the motion check goes
@@ -18,7 +17,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
-from typing import Optional, Protocol
+from typing import Optional
 
 import numpy as np
 
@@ -26,6 +25,7 @@ from .. import defaults
 from ..errors import VCPPError
 from ..plan.document import PlannerParams
 from ..robot.entry import transform_points
+from .interface import Candidates, Stops
 from .registry import get_planner
 from .workspace import Reachability, Workspace
 
@@ -57,82 +57,9 @@ class Plan:
         return np.array([k != "via" for k in self.kind], dtype=bool) & (self.voxel[:, 0] >= 0 if len(self.kind) else True)
 
 
-@dataclass
-class Candidates:
-    """The reachable voxels a planner orders, in the workspace's voxel order.
-
-    ``q`` (n, 3) their IK configurations, ``tips_ras`` (n, 3) their centres (RAS mm),
-    ``radial`` (n,) each tip's distance from the entry axis (mm). ``start`` is the index of
-    the first voxel (nearest the start point), or ``None`` when the plan starts from the
-    robot's configuration ``start_q``; ``final`` the index of the voxel to end at, or ``None``.
-    """
-
-    q: np.ndarray
-    tips_ras: np.ndarray
-    radial: np.ndarray
-    start: Optional[int]
-    start_q: Optional[np.ndarray]
-    final: Optional[int]
-    aspiration_radius_mm: float = defaults.ASPIRATION_RADIUS_MM
-
-    def __len__(self) -> int:
-        return len(self.q)
-
-    @property
-    def on_axis(self) -> np.ndarray:
-        """Voxel centres within 1e-6 mm of the axis: IK gave them a reference alpha, they have no rotation of their own."""
-        return self.radial < 1e-6
-
-    def without_final(self) -> np.ndarray:
-        """Indices of every candidate except the final one."""
-        idx = np.arange(len(self))
-        return idx if self.final is None else np.delete(idx, self.final)
-
-
-@dataclass
-class VisitOrder:
-    """A planner's answer: ``order`` the candidate indices to visit (the final voxel excluded:
-    the assembly appends it), ``alpha`` (n,) the rotation to use at each candidate (rad).
-
-    A planner whose stops are not candidate voxels gives them instead as ``q`` (m, 3),
-    ``tips_ras`` (m, 3) and ``voxel`` (m, 3, the planning-grid voxel nearest each tip), with
-    ``direct`` (m - 1,) marking moves that need no vias whatever their length (they are still
-    motion-checked); ``order`` is then empty."""
-
-    order: np.ndarray
-    alpha: np.ndarray
-    shell_width_mm: float = 0.0
-    notes: list[str] = field(default_factory=list)
-    q: Optional[np.ndarray] = None
-    tips_ras: Optional[np.ndarray] = None
-    voxel: Optional[np.ndarray] = None
-    direct: Optional[np.ndarray] = None
-
-
-class Planner(Protocol):
-    """What a registered planner provides."""
-
-    name: str
-
-    def order(self, ws: Workspace, cand: Candidates, params: PlannerParams) -> VisitOrder:
-        """The visiting order of ``cand`` (see :class:`VisitOrder`)."""
-        ...
-
-
 def nearest(points: np.ndarray, point: np.ndarray) -> int:
     """Index of the row of ``points`` nearest ``point`` (RAS mm)."""
     return int(np.argmin(np.linalg.norm(points - point, axis=1)))
-
-
-def keep_alpha_on_axis(order: np.ndarray, alpha: np.ndarray, on_axis: np.ndarray, alpha0: float) -> np.ndarray:
-    """On-axis voxels keep the previous rotation (least actuator change); ``alpha0`` before the first."""
-    alpha = alpha.copy()
-    prev = alpha0
-    for i in order:
-        if on_axis[i]:
-            alpha[i] = prev
-        prev = alpha[i]
-    return alpha
 
 
 def candidates(ws: Workspace, reach: Reachability, params: PlannerParams,
@@ -150,7 +77,8 @@ def candidates(ws: Workspace, reach: Reachability, params: PlannerParams,
         start = nearest(tips, point)
         if final is not None and final == start and len(cand) > 1:
             raise VCPPError("the final point is the start point: give a final point elsewhere in the hematoma")
-    return Candidates(q, tips, ws.robot.tip_offset(q), start, start_q, final, float(aspiration_radius_mm))
+    return Candidates(q, tips, reach.indices[cand], ws.robot.tip_offset(q), start, start_q, final,
+                      float(aspiration_radius_mm))
 
 
 def plan(ws: Workspace, reach: Reachability, params: PlannerParams = PlannerParams(),
@@ -159,36 +87,21 @@ def plan(ws: Workspace, reach: Reachability, params: PlannerParams = PlannerPara
     nothing reachable gives an empty plan with the reasons in ``notes``. ``aspiration_radius_mm``
     is the suction radius a planner may plan for (the request's)."""
     t0 = time.perf_counter()
+    planner = get_planner(params.planner)  # an unknown name is refused even when nothing is reachable
     cand_idx = np.nonzero(reach.reachable)[0]
     if len(cand_idx) == 0:
         counts = ", ".join(f"{k}: {v}" for k, v in reach.counts().items()) or "no voxels in the shrunk volume"
         return Plan([], np.zeros((0, 3)), np.zeros((0, 3)), np.zeros((0, 3), np.int64), params,
                     notes=[f"no voxel is reachable ({counts})"])
     cand = candidates(ws, reach, params, aspiration_radius_mm)
-    vo = get_planner(params.planner).order(ws, cand, params)
+    stops = planner.plan_stops(ws, cand, params)
     start_q = cand.start_q
-    direct = None
-    if vo.q is not None:  # the planner's own stops
-        visits_q, tips, voxels = np.asarray(vo.q, float), np.asarray(vo.tips_ras, float), np.asarray(vo.voxel, np.int64)
-        direct = None if vo.direct is None else np.asarray(vo.direct, bool)
-        kinds = ["visit"] * len(visits_q)
-        final = None
-        if cand.final is not None:
-            vo.notes.append("this planner ends where its order ends: the final point was not used")
-    else:
-        order, alpha = np.asarray(vo.order, np.int64), vo.alpha
-        final = cand.final
-        if final is not None:
-            order = np.append(order[order != final], final)
-            if cand.on_axis[final]:
-                alpha = alpha.copy()
-                alpha[final] = alpha[order[-2]] if len(order) > 1 else alpha[final]
-        q = cand.q.copy()
-        q[:, 2] = alpha
-        visits_q = q[order]
-        tips = cand.tips_ras[order]
-        voxels = reach.indices[cand_idx[order]]
-        kinds = ["visit"] * len(order)
+    visits_q, tips = np.asarray(stops.q, float), np.asarray(stops.tips_ras, float)
+    voxels = np.asarray(stops.voxel, np.int64)
+    direct = None if stops.direct is None else np.asarray(stops.direct, bool)
+    kinds = ["visit"] * len(visits_q)
+    if cand.final is not None and not stops.final:
+        stops.notes.append("this planner ends where its path ends: the final point was not used")
     if start_q is None:
         kinds[0] = "start"
     else:
@@ -198,14 +111,14 @@ def plan(ws: Workspace, reach: Reachability, params: PlannerParams = PlannerPara
         kinds = ["start"] + kinds
         if direct is not None:
             direct = np.concatenate([[False], direct])
-    if final is not None and len(order) > 1:
+    if stops.final:
         kinds[-1] = "final"
     out = _assemble(ws, params, visits_q, tips, voxels, kinds, direct)
-    out.notes[:0] = list(vo.notes)
+    out.notes[:0] = list(stops.notes)
     if start_q is not None and not ws.valid(start_q[None])[0]:
         out.notes.append("the start configuration is not inside the allowed volume: the plan begins by "
                          "sheathing the inner tube; check the first move before executing it")
-    out.shell_width_mm = vo.shell_width_mm
+    out.shell_width_mm = stops.shell_width_mm
     out.tour_s = time.perf_counter() - t0
     return out
 

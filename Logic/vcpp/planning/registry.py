@@ -5,7 +5,7 @@ the planner is used, so code that only needs the names (the plan document, the c
 line's choices, the Slicer module's menu) loads no planner, numba or scipy.
 
 Adding a planner: write one module with a class that has ``name``, ``summary`` and
-``order(workspace, candidates, params) -> VisitOrder`` (see :mod:`.planner`), and add one
+``plan_stops(workspace, candidates, params) -> Stops`` (see :mod:`.interface`), and add one
 line to ``_REGISTRY`` below.
 """
 
@@ -17,7 +17,7 @@ from typing import TYPE_CHECKING
 from ..errors import VCPPError
 
 if TYPE_CHECKING:  # pragma: no cover
-    from .planner import Planner
+    from .interface import Planner
 
 #: name -> (module, class, one-line summary)
 _REGISTRY: dict[str, tuple[str, str, str]] = {

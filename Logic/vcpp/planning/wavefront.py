@@ -13,7 +13,7 @@ from scipy import ndimage
 
 from ..plan.document import PlannerParams
 from ..robot.entry import transform_points
-from .planner import Candidates, VisitOrder
+from .interface import Candidates, Stops, stops_in_order
 from .tour import greedy_order
 from .workspace import Workspace
 
@@ -45,16 +45,16 @@ class WavefrontPlanner:
 
     name = "vcpp"
 
-    def order(self, ws: Workspace, cand: Candidates, params: PlannerParams) -> VisitOrder:
+    def plan_stops(self, ws: Workspace, cand: Candidates, params: PlannerParams) -> Stops:
         sub = cand.without_final()
         alpha = cand.q[:, 2].copy()
         if cand.start_q is None:
             start_sub = int(np.nonzero(sub == cand.start)[0][0])
             order_sub, alpha_sub, width = wavefront_order(ws, params, cand.q[sub], cand.tips_ras[sub], start_sub)
             alpha[sub] = alpha_sub
-            return VisitOrder(sub[order_sub], alpha, width)
+            return stops_in_order(cand, sub[order_sub], alpha, width)
         tip0 = transform_points(ws.robot_to_ras, ws.robot.fk(cand.start_q))
         q_ext = np.vstack([cand.start_q, cand.q[sub]])
         order_ext, alpha_ext, width = wavefront_order(ws, params, q_ext, np.vstack([tip0, cand.tips_ras[sub]]), 0)
         alpha[sub] = alpha_ext[1:]
-        return VisitOrder(sub[order_ext[1:] - 1], alpha, width)
+        return stops_in_order(cand, sub[order_ext[1:] - 1], alpha, width)
