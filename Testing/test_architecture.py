@@ -70,7 +70,7 @@ def test_no_import_cycles_between_modules():
 #: packages on lower floors (the data flow of the README, one direction).
 FLOORS = [
     {"errors", "defaults"},
-    {"__init__", "atomic", "progress", "jit"},
+    {"__init__", "atomic", "progress", "jit", "measures"},
     {"volume", "robot"},
     {"plan"},
     {"planning", "link"},

@@ -103,7 +103,9 @@ def test_a_path_grown_to_the_end_sweeps_every_voxel_the_voxel_plan_sweeps_inside
     assert len(target) == expected.sum()  # the planner's target is this one
     _, in_margin, _ = sweep_split(ws, q, 2.0)
     assert not (expected & ~in_margin).any()
-    assert len(q) < 0.1 * prep.reach.reachable_voxels  # and a tenth of the stops did it
+    # and an eighth of the stops did it (grown to the very last voxel, which the exact rule makes the
+    # tail's stops sweep one or two at a time)
+    assert len(q) < 0.125 * prep.reach.reachable_voxels
 
 
 def test_grown_moves_keep_the_tip_inside_the_margin_but_for_relocations(case7_grown):
@@ -114,8 +116,9 @@ def test_grown_moves_keep_the_tip_inside_the_margin_but_for_relocations(case7_gr
 
 
 def test_move_gains_count_what_a_move_sweeps_once_and_refuse_moves_leaving_the_margin(case7_grown):
+    from scipy.spatial import cKDTree
+
     from vcpp.planning.aspiration import move_gains
-    from vcpp.planning.metrics import within_radius
 
     ws, cover, cand, target, q, relocations = case7_grown
     rng = np.random.default_rng(7)
@@ -133,8 +136,9 @@ def test_move_gains_count_what_a_move_sweeps_once_and_refuse_moves_leaving_the_m
         tips = move_tips(ws, a, b)
         if not _inside_margin(ws, tips):
             assert g == -1
-        else:  # a second count: the distance-transform rule of the swept-coverage metric
-            assert g == (within_radius(ws.hematoma, tips, 2.0) & need_grid).sum()
+        else:  # a second count: needed voxel centres within 2 mm of a tip sample, by a k-d tree
+            d, _ = cKDTree(tips).query(ws.hematoma.ijk_to_ras_points(need_ijk))
+            assert g == int((d <= 2.0 + 1e-9).sum())
 
 
 def test_joining_drops_a_waypoint_on_the_way_and_keeps_a_detour_that_sweeps_alone(case7_grown):
@@ -148,9 +152,9 @@ def test_joining_drops_a_waypoint_on_the_way_and_keeps_a_detour_that_sweeps_alon
     mid = ws.robot.interpolate(a, b, np.array([0.5]))[0]
     assert len(prune_waypoints(ws, cover, np.array([a, mid, b]), target, 15.0)) == 2
     # a stop whose ball holds target voxels the move a -> b misses stays
-    swept = cover.covered(cover.voxels_of(move_tips(ws, a, b)))
+    swept = cover.swept_by(move_tips(ws, a, b))
     for c in cand.q[np.argsort(np.linalg.norm(cand.q - mid, axis=1))][5:]:
-        alone = np.setdiff1d(cover.covered(cover.voxels_of(move_tips(ws, c, c))), swept)
+        alone = np.setdiff1d(cover.swept_by(move_tips(ws, c, c)), swept)
         if len(alone) and all(_inside_margin(ws, move_tips(ws, x, y)) for x, y in ((a, c), (c, b))) and \
                 ws.motions_valid(np.array([a, c]), np.array([c, b])).all():
             kept = prune_waypoints(ws, cover, np.array([a, c, b]), np.union1d(target, alone), 15.0)
@@ -229,11 +233,11 @@ def test_chosen_trajectory_residual_matches_a_full_plan_with_it():
 
     full = plan_prepared(*(lambda r: (r, prepare(r)))(replace(req, entry_ras=tuple(best.entry_ras),
                                                                target_ras=tuple(best.target_ras))))
-    full_residual_in_margin = full.metrics["hematoma_ml"] * (1 - full.metrics["swept_coverage_in_margin"])
+    full_residual_in_margin = full.metrics["planned_piece_ml"] * (1 - full.metrics["swept_coverage_in_margin"])
     # the score is what the suction at the reachable voxel centres clears; the plan's path sweeps a
     # little more between them: within 3 % of the hematoma
     assert best.residual_ml >= full_residual_in_margin - 1e-6
-    assert best.residual_ml - full_residual_in_margin <= 0.03 * full.metrics["hematoma_ml"]
+    assert best.residual_ml - full_residual_in_margin <= 0.03 * full.metrics["planned_piece_ml"]
 
 
 def test_cli_trajectory_writes_ranking_markups_picture_and_plans(tmp_path):
@@ -245,8 +249,8 @@ def test_cli_trajectory_writes_ranking_markups_picture_and_plans(tmp_path):
     rows = (tmp_path / "ranking.csv").read_text().splitlines()
     assert len(rows) == 1 + 12
     summary = json.loads((tmp_path / "search.json").read_text())
-    residuals = [float(x.split(",")[rows[0].split(",").index("predicted_residual_ml")]) for x in rows[1:]]
-    assert residuals == sorted(residuals) and summary["best"][0]["predicted_residual_ml"] == pytest.approx(residuals[0])
+    residuals = [float(x.split(",")[rows[0].split(",").index("residual_ml")]) for x in rows[1:]]
+    assert residuals == sorted(residuals) and summary["best"][0]["residual_ml"] == pytest.approx(residuals[0])
     e1, t1 = read_trajectory(tmp_path / "trajectory_1.mrk.json")
     assert np.allclose(t1, summary["target_ras"])
     assert (tmp_path / "directions.png").stat().st_size > 10_000

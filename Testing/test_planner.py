@@ -114,8 +114,9 @@ def test_swept_coverage_counts_voxels_within_the_radius(case6):
     # the tips are voxel centres, so the distance transform is exact here
     assert np.array_equal(swept, expect)
     m = res.metrics
-    assert m["predicted_residual_ml"] == pytest.approx(ws.hematoma.volume_ml * (1 - m["swept_coverage"]))
-    assert m["residual_within_target"] == (m["predicted_residual_ml"] <= 15.0)
+    # one piece: the whole clot's residual is the planned piece's
+    assert m["residual_ml"] == pytest.approx(ws.hematoma.volume_ml * (1 - m["swept_coverage"]))
+    assert m["meets_residual_15ml"] == (m["residual_ml"] <= 15.0)
 
 
 def test_greedy_kernel_equals_a_full_scan():

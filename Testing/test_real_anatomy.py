@@ -153,12 +153,18 @@ def test_plan_and_info_report_the_outcome_measures(tmp_path):
     req = real_request(4, margin_mm=2.0)
     res = plan_prepared(req, prepare(req))
     m = res.metrics
-    # independent: removal is the swept volume, residual the rest; thresholds as the trials define them
+    # independent: the planned piece's removal is its swept volume; the whole clot is every piece, its
+    # residual the sum of what is left of each; thresholds as the trials define them, on the whole clot
     swept_ml = m["swept_coverage"] * m["voxels"] / 1000
-    assert m["removed_ml"] == pytest.approx(swept_ml) and m["residual_ml"] == pytest.approx(m["hematoma_ml"] - swept_ml)
-    assert m["removed_fraction"] == pytest.approx(swept_ml / m["hematoma_ml"])
+    assert m["planned_piece_removed_ml"] == pytest.approx(swept_ml)
+    assert m["planned_piece_residual_ml"] == pytest.approx(m["planned_piece_ml"] - swept_ml)
+    assert m["total_ml"] == pytest.approx(sum(p["ml"] for p in m["pieces"]))
+    assert m["total_ml"] == pytest.approx(res.prepared.loaded.clot.volume_ml) and m["total_ml"] >= m["planned_piece_ml"]
+    assert m["residual_ml"] == pytest.approx(sum(p["residual_ml"] for p in m["pieces"]))
+    assert m["residual_ml"] == pytest.approx(m["total_ml"] - m["removed_ml"]) and m["removed_ml"] >= swept_ml - 1e-9
+    assert m["removed_fraction"] == pytest.approx(m["removed_ml"] / m["total_ml"])
     assert m["meets_residual_15ml"] == (m["residual_ml"] <= 15) and m["meets_reduction_70pct"] == (m["removed_fraction"] >= 0.7)
-    assert m["margin_loss_ml"] == pytest.approx(m["hematoma_ml"] - m["shrunk_ml"])
+    assert m["margin_loss_ml"] == pytest.approx(m["planned_piece_ml"] - m["shrunk_ml"])
     assert sum(m["largest_residual_pieces_ml"]) <= m["residual_ml"] + 1e-9
     r = subprocess.run([sys.executable, "-m", "vcpp", "info", req.input, "--trajectory", str(REAL / "real4.trajectory.mrk.json"),
                         "--margin", "2", "--json"], capture_output=True, text=True)
@@ -168,7 +174,8 @@ def test_plan_and_info_report_the_outcome_measures(tmp_path):
         assert key in info
     # info scores the reachable voxels' suction balls; the plan sweeps at least those
     assert info["removed_ml"] <= m["removed_ml"] + 1e-6
-    assert info["residual_ml"] == pytest.approx(info["hematoma_ml"] - info["removed_ml"])
+    assert info["residual_ml"] == pytest.approx(info["total_ml"] - info["removed_ml"])
+    assert info["total_ml"] == pytest.approx(m["total_ml"])
 
 
 def test_margins_tradeoff_residual_grows_with_the_margin(tmp_path):

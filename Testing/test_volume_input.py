@@ -260,9 +260,10 @@ def test_cli_info_json():
     r = run_cli("info", PHANTOMS / "case5.seg.nrrd", "--json")
     assert r.returncode == 0, r.stderr
     info = json.loads(r.stdout)
-    for key in ("volume_ml", "voxels", "margin_voxels", "margin_volume_ml", "centroid_ras", "components_after_margin"):
+    for key in ("total_ml", "planned_piece_ml", "voxels", "margin_voxels", "margin_volume_ml", "centroid_ras",
+                "components_after_margin"):
         assert key in info
-    assert abs(info["volume_ml"] - 16.9) < 0.4
+    assert abs(info["total_ml"] - 16.9) < 0.4
     assert info["margin_voxels"] < info["voxels"]
 
 

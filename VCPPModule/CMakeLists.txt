@@ -30,25 +30,32 @@ set(VCPP_LOGIC_SCRIPTS
   vcpp/__init__.py
   vcpp/__main__.py
   vcpp/atomic.py
-  vcpp/cli.py
+  vcpp/cli/__init__.py
+  vcpp/cli/batch.py
+  vcpp/cli/options.py
+  vcpp/cli/planning.py
+  vcpp/cli/postop.py
+  vcpp/cli/report.py
+  vcpp/cli/robot.py
   vcpp/defaults.py
   vcpp/errors.py
   vcpp/jit.py
-  vcpp/margins.py
   vcpp/link/__init__.py
   vcpp/link/controller.py
   vcpp/link/execution.py
   vcpp/link/igtl.py
   vcpp/link/protocol.py
+  vcpp/margins.py
+  vcpp/measures.py
   vcpp/outputs/__init__.py
   vcpp/outputs/files.py
   vcpp/outputs/render.py
   vcpp/plan/__init__.py
   vcpp/plan/document.py
   vcpp/plan/journal.py
-  vcpp/progress.py
   vcpp/planning/__init__.py
   vcpp/planning/aspiration.py
+  vcpp/planning/interface.py
   vcpp/planning/layered.py
   vcpp/planning/metrics.py
   vcpp/planning/pipeline.py
@@ -63,6 +70,7 @@ set(VCPP_LOGIC_SCRIPTS
   vcpp/postop/comparison.py
   vcpp/postop/procedure.py
   vcpp/postop/replan.py
+  vcpp/progress.py
   vcpp/robot/__init__.py
   vcpp/robot/checks.py
   vcpp/robot/entry.py

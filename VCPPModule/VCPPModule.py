@@ -176,7 +176,7 @@ class VCPPModuleWidget(ScriptedLoadableModuleWidget, VTKObservationMixin):
             t.setRowCount(len(rows))
             for r, row in enumerate(rows):
                 for c, text in enumerate((row["tube"], f"{100 * row['reachable_fraction']:.1f} %",
-                                          f"{100 * row['coverage']:.1f} %", f"{row['dist_r3']:.0f}")):
+                                          f"{row['residual_ml']:.1f} ml", f"{row['dist_r3']:.0f}")):
                     t.setItem(r, c, qt.QTableWidgetItem(text))
 
     def onSuggest(self) -> None:
@@ -187,8 +187,8 @@ class VCPPModuleWidget(ScriptedLoadableModuleWidget, VTKObservationMixin):
             t.setRowCount(len(rows))
             for r, row in enumerate(rows):
                 for c, text in enumerate((row["tube"], f"{row['angle_from_reference_deg']:.1f}",
-                                          f"{row['predicted_residual_ml']:.2f}",
-                                          f"{100 * row['predicted_removed_fraction']:.1f} %")):
+                                          f"{row['residual_ml']:.2f}",
+                                          f"{100 * row['removed_fraction']:.1f} %")):
                     t.setItem(r, c, qt.QTableWidgetItem(text))
 
     def onSuggestionClicked(self, row: int, column: int) -> None:
@@ -199,8 +199,7 @@ class VCPPModuleWidget(ScriptedLoadableModuleWidget, VTKObservationMixin):
         res = self._run("plan", lambda: self.logic.plan(self._parameterNode, self._segment_id()))
         if res:
             self.ui.waypointSlider.maximum = max(0, len(res.plan) - 1)
-            self.ui.statusLabel.text = (f"coverage {100 * res.metrics['coverage']:.1f} %, {res.metrics['visits']} visits, "
-                                        f"distQ {res.metrics['dist_q']:.0f}, planned in {res.metrics['planning_time_s']:.2f} s")
+            self.ui.statusLabel.text = self.logic.statusText(res.metrics)
 
     def onWaypoint(self, index: int) -> None:
         if self._parameterNode and self._parameterNode.plan:
@@ -294,6 +293,20 @@ class VCPPModuleLogic(ScriptedLoadableModuleLogic):
         from VCPPModuleLib import mrml
 
         return mrml.segment_to_hematoma(p.segmentation, segment_id, p.voxelSize)
+
+    @staticmethod
+    def statusText(metrics: dict) -> str:
+        """The plan's headline for the status line: the whole-clot outcome with what it assumes, the
+        estimated time against the fastest possible, and what pieces are left untouched."""
+        from vcpp.measures import untouched_line, verdict_line
+
+        text = verdict_line(metrics)
+        text += f"; estimated {metrics['est_time_s'] / 60:.0f} min"
+        if metrics.get("time_over_bound"):
+            text += f" ({metrics['time_over_bound']:.1f}x the fastest possible for what it removes)"
+        text += f", {metrics['waypoints']} waypoints, planned in {metrics['planning_time_s']:.2f} s"
+        line = untouched_line(metrics)
+        return text + (f"\n{line}" if line else "")
 
     def plan(self, p, segment_id):
         """Plan the segment with the parameter node's settings; show it and keep its document in the scene."""

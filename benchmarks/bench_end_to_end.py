@@ -89,7 +89,7 @@ def main() -> None:
             e, t = read_trajectory(traj)
             res = transcription_plan(PlanRequest(str(seg), tuple(e), tuple(t)))
             tr, ratio = f"{res['total_s']:.2f}", f"{res['total_s'] / m['planning_time_s']:.0f}"
-        vals = [name, f"{m['hematoma_ml']:.1f}", str(m["reachable_voxels"]), f"{wall:.2f}", f"{mb:.0f}",
+        vals = [name, f"{m['total_ml']:.1f}", str(m["reachable_voxels"]), f"{wall:.2f}", f"{mb:.0f}",
                 f"{tm['read_s']:.3f}", f"{tm['grid_s']:.3f}", f"{tm['reachability_s']:.3f}", f"{tm['tour_s']:.3f}",
                 f"{tm['metrics_s']:.3f}", f"{m['planning_time_s']:.3f}", f"{tm['outputs_s']:.2f}",
                 f"{tm['warm_up_s']:.2f}", tr, ratio]

@@ -76,7 +76,7 @@ def main() -> None:
             res = best_of(req, planner)
             m, tm = res.metrics, res.timing
             rows[(name, planner)] = res
-            print(f"{name:<8}{planner:<9}{m['hematoma_ml']:7.1f}{m['voxels']:8d}{m['reachable_voxels']:7d}"
+            print(f"{name:<8}{planner:<9}{m['total_ml']:7.1f}{m['voxels']:8d}{m['reachable_voxels']:7d}"
                   f"{tm['read_s']:7.3f}{tm['grid_s']:7.3f}{tm['reachability_s']:8.3f}{tm['tour_s']:7.3f}"
                   f"{tm['metrics_s']:7.3f}{m['planning_time_s']:8.3f}")
     # the yardstick on the 72 ml case

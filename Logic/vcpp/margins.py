@@ -48,10 +48,11 @@ def margin_tradeoff(request: PlanRequest, margins: Sequence[float], hematoma=Non
                                        [tube], hematoma=lv)
         except NothingLeftError:
             rows.append({"margin_mm": m, "status": "nothing inside the margin", "reachable_voxels": 0,
-                         **outcome(lv.grid.volume_ml, 0.0, 0.0)})
+                         **outcome(lv.clot.volume_ml, 0.0), "margin_loss_ml": lv.grid.volume_ml})
             continue
         rows.append({"margin_mm": m, "status": c.status if c.status != "ok" else "ok", "reachable_voxels": c.reachable_voxels,
-                     **outcome(lv.grid.volume_ml, c.covered_ml if c.status == "ok" else 0.0, shrunk_ml)})
+                     **outcome(lv.clot.volume_ml, c.covered_ml if c.status == "ok" else 0.0),
+                     "margin_loss_ml": lv.grid.volume_ml - shrunk_ml})
     return rows
 
 

@@ -31,12 +31,16 @@ import numpy as np
 from .atomic import write_text, write_with
 from . import defaults
 from .errors import VCPPError
+from .measures import MEASURES
 from .robot.kinematics import SIMULATION_SET
 from .volume.phantoms import SKULL_SEMI_AXES, ray_exit_ellipsoid, shipped_phantoms_dir
 
-COLUMNS = ["run", "case", "volume_ml", "entry", "entry_r", "entry_a", "entry_s", "target_r", "target_a", "target_s",
-           "tube", "planner", "seed", "status", "reason", "coverage", "reachable_fraction", "dist_q", "dist_r3",
-           "planning_time_s", "waypoints", "visits"]
+#: What defines a run, then its measures (keys of :mod:`vcpp.measures`: the header reads the table).
+RUN_COLUMNS = ["run", "case", "entry", "entry_r", "entry_a", "entry_s", "target_r", "target_a", "target_s",
+               "tube", "planner", "seed", "status", "reason"]
+MEASURE_COLUMNS = [m.key for m in MEASURES if m.key not in ("coverage_shrunk", "margin_loss_ml", "cost_sum",
+                                                               "tip_path_outside_margin_fraction")]
+COLUMNS = RUN_COLUMNS + MEASURE_COLUMNS
 CASE_SUFFIXES = (".seg.nrrd", ".nrrd", ".nhdr", ".nii", ".nii.gz", ".stl", ".ply", ".obj", ".vtk", ".vtp")
 
 
@@ -121,9 +125,7 @@ def run_one(spec: RunSpec) -> dict:
                           params=PlannerParams(planner=spec.planner, seed=spec.seed))
         res = plan_prepared(req, prepare(req, hematoma=lv))
         m = res.metrics
-        row.update(status="ok", reason="", volume_ml=lv.grid.volume_ml, coverage=m["coverage"],
-                   reachable_fraction=m["reachable_fraction"], dist_q=m["dist_q"], dist_r3=m["dist_r3"],
-                   planning_time_s=m["planning_time_s"], waypoints=m["waypoints"], visits=m["visits"])
+        row.update(status="ok", reason="", **{k: m.get(k, "") for k in MEASURE_COLUMNS})
     except Exception as exc:  # a study goes on whatever one run does
         row.update(status="failed", reason=f"{type(exc).__name__}: {exc}"[:300])
     return row
@@ -146,7 +148,7 @@ def build_specs(cases: list[Path], entries: int, tubes: list[str], planners: lis
     return specs
 
 
-STUDY_FORMAT, STUDY_VERSION = "vcpp-study", 1
+STUDY_FORMAT, STUDY_VERSION = "vcpp-study", 2  # 2: whole-clot measures, the columns of vcpp.measures
 
 
 def _check_study_file(path: Path, params: dict) -> None:
@@ -158,6 +160,9 @@ def _check_study_file(path: Path, params: dict) -> None:
             old = json.loads(path.read_text(encoding="utf-8"))
         except ValueError:
             raise VCPPError(f"{path} is damaged: remove it (and runs.csv) or choose another --out") from None
+        if old.get("format") == STUDY_FORMAT and old.get("version") != STUDY_VERSION:
+            raise VCPPError(f"{path.parent} holds a study of format version {old.get('version')} (this VCPP writes "
+                            f"{STUDY_VERSION}): choose another --out to run it again")
         if old.get("format") != STUDY_FORMAT or old.get("parameters") != params:
             raise VCPPError(f"{path.parent} holds a study with other parameters; resume it with the same ones "
                             "or choose another --out")
@@ -247,7 +252,10 @@ def run_study(cases: list[Path], out: str | os.PathLike, entries: int = 10, tube
     total, skipped = len(specs), len(specs) - len([s for s in specs if s.run not in done_rows])
     t0 = time.monotonic()
     done = skipped
-    show = progress or (lambda line: print("\r" + line, end="", file=sys.stderr, flush=True))
+    from .progress import ProgressReporter
+
+    bar = ProgressReporter(quiet_s=0.0)  # a bar on a terminal, a line now and then in a log
+    show = progress or (lambda line: bar.update(done, total, line.split("] ", 1)[-1]))  # the reporter draws its own bar
     show(progress_line(done, total, t0, skipped))
     for row in _execute(todo, workers, scheduler):
         _append_row(runs_csv, row)
@@ -255,7 +263,7 @@ def run_study(cases: list[Path], out: str | os.PathLike, entries: int = 10, tube
         done += 1
         show(progress_line(done, total, t0, skipped))
     if progress is None:
-        print(file=sys.stderr)
+        bar.close()
     order = {s.run: i for i, s in enumerate(specs)}
     rows = sorted((r for r in done_rows.values() if r["run"] in order), key=lambda r: order[r["run"]])
     if len(rows) == total:
@@ -413,8 +421,8 @@ def _figures(s: dict, out: Path) -> None:
 
 # -------------------------------------------------------- tube selection ---
 def select_tube(request, tubes: Iterable[str], hematoma=None) -> tuple[list[dict], dict]:
-    """For each tube: reachable fraction, planned coverage, path length; the recommendation is
-    the largest coverage, then the shortest tip path. ``hematoma`` (a LoadedVolume) saves
+    """For each tube: reachable fraction, coverage, swept share, whole-clot residual, path length; the
+    recommendation is the least whole-clot residual, then the shortest tip path. ``hematoma`` (a LoadedVolume) saves
     reading the request's input (the Slicer module passes the segment it converted)."""
     from dataclasses import replace
 
@@ -429,9 +437,10 @@ def select_tube(request, tubes: Iterable[str], hematoma=None) -> tuple[list[dict
         res = plan_prepared(req, prep)
         m = res.metrics
         rows.append({"tube": t, "r_mm": req.robot.r, "reachable_fraction": m["reachable_fraction"],
-                     "coverage": m["coverage"], "dist_r3": m["dist_r3"], "dist_q": m["dist_q"],
+                     "coverage": m["coverage"], "swept_coverage": m["swept_coverage"], "residual_ml": m["residual_ml"],
+                     "dist_r3": m["dist_r3"], "dist_q": m["dist_q"],
                      "waypoints": m["waypoints"]})
-    best = max(rows, key=lambda r: (round(r["coverage"], 9), -r["dist_r3"]))
+    best = min(rows, key=lambda r: (round(r["residual_ml"], 6), r["dist_r3"]))
     return rows, best
 
 

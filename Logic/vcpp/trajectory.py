@@ -34,7 +34,7 @@ from .plan.document import PlanRequest
 from .robot.kinematics import resolve_robot
 
 FORMAT = "vcpp-trajectory-search"
-VERSION = 1
+VERSION = 2  # 2: whole-clot figures (total_ml, residual_ml, removed_ml)
 
 
 @dataclass
@@ -56,9 +56,9 @@ class Candidate:
         return {"entry_r": self.entry_ras[0], "entry_a": self.entry_ras[1], "entry_s": self.entry_ras[2],
                 "target_r": self.target_ras[0], "target_a": self.target_ras[1], "target_s": self.target_ras[2],
                 "tube": self.tube, "status": self.status, "reason": self.reason,
-                "reachable_voxels": self.reachable_voxels, "predicted_residual_ml": self.residual_ml,
-                "predicted_removed_ml": self.covered_ml,
-                "predicted_removed_fraction": self.covered_ml / hematoma_ml if hematoma_ml else 0.0,
+                "reachable_voxels": self.reachable_voxels, "residual_ml": self.residual_ml,
+                "removed_ml": self.covered_ml,
+                "removed_fraction": self.covered_ml / hematoma_ml if hematoma_ml else 0.0,
                 "angle_from_reference_deg": self.angle_deg, "azimuth_deg": self.azimuth_deg}
 
 
@@ -67,7 +67,7 @@ class SearchResult:
     """Every candidate (best first), the reference (given) trajectory's own score, and timing."""
 
     candidates: list[Candidate]
-    hematoma_ml: float
+    hematoma_ml: float  # the whole clot, every piece
     target_ras: np.ndarray
     reference: Optional[Candidate]
     seconds: float
@@ -134,8 +134,9 @@ def _score_one(job: tuple[int, np.ndarray, str]) -> Candidate:
         ws = build_workspace(lv.grid, margin, resolve_robot(tube), frame, request.body, obstacles)
         reach = compute_reachability(ws)
         c.reachable_voxels = int(reach.reachable_voxels)
-        c.covered_ml = cleared_ml(lv.grid, reach.tips_ras[reach.reachable], request.aspiration_radius_mm)
-        c.residual_ml = lv.grid.volume_ml - c.covered_ml
+        # what suction at every reachable voxel clears of the whole clot (every piece counts)
+        c.covered_ml = cleared_ml(lv.clot, reach.tips_ras[reach.reachable], request.aspiration_radius_mm)
+        c.residual_ml = lv.clot.volume_ml - c.covered_ml
     except VCPPError as exc:  # e.g. the straight part crosses a structure to avoid
         c.status, c.reason = "refused", str(exc)
     return c
@@ -214,7 +215,7 @@ def search(request: PlanRequest, target: str | Sequence[float] = "auto", entry_r
     params = {"target": "auto" if isinstance(target, str) else list(map(float, tgt)), "entry_region": entry_region,
               "cone_deg": cone_deg, "candidates": int(candidates), "tubes": tubes,
               "aspiration_radius_mm": request.aspiration_radius_mm, "margin_mm": request.margin_mm}
-    return SearchResult(ranked, lv.grid.volume_ml, tgt, reference[0], time.perf_counter() - t0, params)
+    return SearchResult(ranked, lv.clot.volume_ml, tgt, reference[0], time.perf_counter() - t0, params)
 
 
 def ranking_csv(result: SearchResult) -> str:
@@ -257,7 +258,7 @@ def plot_search(path: str | os.PathLike, result: SearchResult, best: int = 3) ->
         cb = fig.colorbar(sc, ax=list(axes[0]), fraction=0.03)
         cb.set_label("predicted residual (ml)")
     fig.suptitle(f"Candidate directions: radius = degrees from the reference trajectory, angle = azimuth; "
-                 f"{result.hematoma_ml:.1f} ml hematoma", fontsize=10)
+                 f"{result.hematoma_ml:.1f} ml clot (all pieces)", fontsize=10)
     write_with(path, lambda tmp: fig.savefig(tmp, format="png"), suffix=".png")
     plt.close(fig)
 
@@ -275,7 +276,7 @@ def write_search(result: SearchResult, out_dir: str | os.PathLike, best: int = 3
         write_trajectory(files[f"trajectory_{i + 1}"], c.entry_ras, c.target_ras, name=f"VCPP suggested {i + 1} ({c.tube})")
     ref = result.reference
     write_json(files["summary"], {
-        "format": FORMAT, "version": VERSION, "parameters": result.params, "hematoma_ml": result.hematoma_ml,
+        "format": FORMAT, "version": VERSION, "parameters": result.params, "total_ml": result.hematoma_ml,
         "target_ras": result.target_ras.tolist(), "seconds": result.seconds,
         "reference": None if ref is None else ref.row(result.hematoma_ml) | {"entry_ras": ref.entry_ras.tolist()},
         "best": [c.row(result.hematoma_ml) for c in result.best[:best]],

@@ -129,7 +129,7 @@ def simulated_round(plan_path: str | os.PathLike, out_dir: str | os.PathLike, st
     out = Path(out_dir)
     upto = int(stop_fraction * (len(doc) - 1))
     post_path = out / "post_op.seg.nrrd"
-    write_scan(post_path, aspirate(pre.grid, tip_path_ras(doc, upto), radius_mm))
+    write_scan(post_path, aspirate(pre.clot, tip_path_ras(doc, upto), radius_mm))
     cmp = compare(pre, post_path, doc)
     cmp_files = write_comparison(cmp, out)
     rr = replan(doc, post_path, doc.q[upto])

@@ -106,8 +106,8 @@ def main(argv: list[str]) -> int:
         traj = seg_path.with_name(f"{name}.trajectory.mrk.json")
         try:
             m = plan_case(scene, seg_path, traj, Path(args.out) / name, args.radius)
-            print(f"{name}: coverage {100 * m['coverage']:.1f} %, {m['visits']} visits, distQ {m['dist_q']:.0f}, "
-                  f"{m['planning_time_s']:.2f} s")
+            print(f"{name}: whole-clot residual {m['residual_ml']:.1f} ml ({100 * m['removed_fraction']:.0f} % removed), "
+                  f"{m['waypoints']} waypoints, distQ {m['dist_q']:.0f}, {m['planning_time_s']:.2f} s")
         except Exception as exc:  # report and go on with the next case
             failed += 1
             print(f"{name}: FAILED: {exc}", file=sys.stderr)

@@ -86,10 +86,11 @@ def segment_to_hematoma(segmentation_node, segment_id: str, voxel_size: float = 
     """The planner's input from a segment, as :func:`vcpp.volume.io.load_hematoma` gives it from a file."""
     image = segment_label_image(segmentation_node, segment_id)
     source_ml = float(image.data.sum() * abs(np.linalg.det(image.ijk_to_ras[:3, :3])) / 1000)
-    grid, warnings = select_component(resample_isotropic(image, 1, voxel_size), component)
+    whole = resample_isotropic(image, 1, voxel_size)
+    grid, warnings = select_component(whole, component)
     name = segmentation_node.GetSegmentation().GetSegment(segment_id).GetName()
     return LoadedVolume(grid, source_ml, {"node": segmentation_node.GetName(), "segment": name}, warnings,
-                        (image.ijk_to_ras, tuple(image.data.shape)))
+                        (image.ijk_to_ras, tuple(image.data.shape)), None if grid is whole else whole)
 
 
 def segment_structure(segmentation_node, segment_id: str) -> Structure:
@@ -257,13 +258,20 @@ def show_plan(scene, result, waypoint: int = -1, prefix: str = "VCPP") -> dict:
     if len(result.plan):
         model.SetAndObservePolyData(tube_polydata(ws.robot, ws.robot_to_ras, result.plan.q[waypoint]))
     table = get_or_add(scene, "vtkMRMLTableNode", f"{prefix} metrics")
-    keys = ("coverage", "coverage_shrunk", "reachable_fraction", "visits", "via_points", "dist_q", "dist_r3",
-            "est_time_s", "swept_coverage", "predicted_residual_ml", "planning_time_s")
-    set_table(table, [(k, f"{result.metrics[k]:.4g}" if isinstance(result.metrics[k], float) else result.metrics[k])
-                      for k in keys])
+    from vcpp.measures import MEASURES
+
+    # every measure of the one table, as the command line shows them (label, then the value with its unit)
+    set_table(table, [(heading, values[0]) for heading, values in
+                      table_rows_all(result.metrics, [m.key for m in MEASURES])])
     plan_node = get_or_add(scene, "vtkMRMLTextNode", f"{prefix} plan")
     store_plan(plan_node, plan_document(result))
     return {"curve": curve, "segmentation": seg_node, "model": model, "table": table, "plan": plan_node}
+
+
+def table_rows_all(metrics: dict, keys: list[str]) -> list[tuple[str, list[str]]]:
+    from vcpp.measures import table_rows
+
+    return table_rows([metrics], keys)
 
 
 def show_comparison(scene, comparison, name: str = "VCPP comparison"):

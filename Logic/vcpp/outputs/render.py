@@ -96,9 +96,9 @@ def plot_plans(path: str | os.PathLike, results: list, titles: list[str] | None 
             orientation_letters(ax, h, v)
         m = res.metrics
         name = titles[row] if titles else res.plan.params.planner
-        rows[row].suptitle(f"{name}: coverage {100 * m['coverage']:.1f} % of {m.get('hematoma_ml', float('nan')):.1f} ml, "
-                           f"{m['visits']} visits, {m['via_points']} vias, distQ {m['dist_q']:.0f}, "
-                           f"tip path {m['dist_r3']:.0f} mm, about {m['est_time_s'] / 60:.0f} min",
+        rows[row].suptitle(f"{name}: removes {100 * m['removed_fraction']:.0f} % of the {m['total_ml']:.1f} ml clot "
+                           f"(residual {m['residual_ml']:.1f} ml, {m.get('aspiration_radius_mm', 2.0):g} mm suction), "
+                           f"{m['waypoints']} waypoints, tip path {m['dist_r3']:.0f} mm, about {m['est_time_s'] / 60:.0f} min",
                            fontsize=11, fontweight="bold")
         if len(p) > 1:
             sm = plt.cm.ScalarMappable(norm=norm, cmap="viridis")

@@ -76,12 +76,12 @@ def move_tips(ws: Workspace, qa: np.ndarray, qb: np.ndarray) -> np.ndarray:
     return transform_points(ws.robot_to_ras, tip_path_points(ws.robot, np.stack([qa, qb]), SAMPLE_MM))
 
 
-def move_voxels_inside(ws: Workspace, cover: SuctionGrid, qa: np.ndarray, qb: np.ndarray) -> tuple[bool, np.ndarray]:
-    """The nearest voxels of the move's tip samples, and whether every sample lies in the grid and in
-    the margin-shrunk volume (the move keeps the tip inside the margin)."""
+def move_inside(ws: Workspace, cover: SuctionGrid, qa: np.ndarray, qb: np.ndarray) -> tuple[bool, np.ndarray]:
+    """Whether every tip sample of the move lies in the grid and in the margin-shrunk volume (the move
+    keeps the tip inside the margin), and the samples (RAS mm)."""
     path = move_tips(ws, qa, qb)
     vox = cover.voxels_of(path)
-    return len(vox) == len(path) and bool(ws.tips.mask[tuple(vox.T)].all()), vox
+    return len(vox) == len(path) and bool(ws.tips.mask[tuple(vox.T)].all()), path
 
 
 def sample_moves(ws: Workspace, cover: SuctionGrid, qa: np.ndarray, qb: np.ndarray, step: float):
@@ -92,27 +92,23 @@ def sample_moves(ws: Workspace, cover: SuctionGrid, qa: np.ndarray, qb: np.ndarr
     qa = np.broadcast_to(qa, qb.shape)
     counts = np.maximum(motion_instants(robot, qa, qb, step), 2)
     qs, starts = robot.sample_moves(qa, qb, counts)
-    ijk = cover.nearest(transform_points(ws.robot_to_ras, robot.fk(qs)))
+    samples = transform_points(ws.robot_to_ras, robot.fk(qs))
+    ijk = cover.nearest(samples)
     in_grid = np.all((ijk >= 0) & (ijk < cover.shape), axis=1)
     inside = np.zeros(len(ijk), bool)
     inside[in_grid] = ws.tips.mask[tuple(ijk[in_grid].T)]
-    return cover.flat(np.clip(ijk, 0, cover.shape - 1)), counts, starts, np.logical_and.reduceat(inside, starts)
+    return (cover.flat(np.clip(ijk, 0, cover.shape - 1)), counts, starts, np.logical_and.reduceat(inside, starts),
+            samples)
 
 
 def move_gains(ws: Workspace, cover: SuctionGrid, need: np.ndarray, qa: np.ndarray, qb: np.ndarray) -> np.ndarray:
     """How many voxels marked in ``need`` (padded flat) each move ``qa -> qb[i]`` sweeps, each counted
     once; -1 for a move whose tip leaves the margin-shrunk volume."""
-    flat, counts, _, inside = sample_moves(ws, cover, qa, qb, SAMPLE_MM)
+    _, counts, _, inside, samples = sample_moves(ws, cover, qa, qb, SAMPLE_MM)
     owner = np.repeat(np.arange(len(qb)), counts)
     keep = inside[owner]
-    size = np.int64(cover.size)
-    pairs = np.unique(owner[keep] * size + flat[keep])  # each move's voxels once
-    own, vox = pairs // size, pairs % size
-    c = (vox[:, None] + cover.dflat[None]).ravel()
-    o = np.repeat(own, len(cover.dflat))
-    hit = need[c]
-    swept = np.unique(o[hit] * size + c[hit])  # each move's needed voxels once
-    gain = np.bincount(swept // size, minlength=len(qb))
+    own, vox = cover.swept_by(samples[keep], owner[keep])  # each move's swept voxels once (the exact rule)
+    gain = np.bincount(own[need[vox]], minlength=len(qb))
     gain[~inside] = -1
     return gain
 
@@ -143,7 +139,7 @@ def grow_path(ws: Workspace, cover: SuctionGrid, cand: Candidates, target: np.nd
     cand_shell = np.minimum((np.linalg.norm(cand.tips_ras - start_tip, axis=1) / width).astype(int),
                             params.shells - 1)
     on_axis = cand.on_axis
-    left = len(target) - sweep(cover.covered(cover.voxels_of(start_tip[None])))
+    left = len(target) - sweep(cover.swept_by(start_tip[None]))
     path, relocations = [cur], 0
     while left > leave:
         tip = transform_points(ws.robot_to_ras, robot.fk(cur[None]))[0]
@@ -154,7 +150,7 @@ def grow_path(ws: Workspace, cover: SuctionGrid, cand: Candidates, target: np.nd
         qb = cand.q[near].copy()
         qb[on_axis[near], 2] = cur[2]  # a tip on the axis has no rotation of its own: do not turn
         if len(near) > EXACT_CANDIDATES:
-            flat, _, starts, inside = sample_moves(ws, cover, cur, qb, 2 * SAMPLE_MM)
+            flat, _, starts, inside, _ = sample_moves(ws, cover, cur, qb, 2 * SAMPLE_MM)
             estimate = np.where(inside, np.add.reduceat(density[flat], starts), -1)
             best = np.argsort(-estimate, kind="stable")[:EXACT_CANDIDATES]
             near, qb = near[best], qb[best]
@@ -170,7 +166,7 @@ def grow_path(ws: Workspace, cover: SuctionGrid, cand: Candidates, target: np.nd
                         nxt = qb[k]
                         break
         if nxt is not None:
-            left -= sweep(cover.covered(cover.voxels_of(move_tips(ws, cur, nxt))))
+            left -= sweep(cover.swept_by(move_tips(ws, cur, nxt)))
         else:
             here = density[cand_flat]
             if here.max() < 1:
@@ -183,7 +179,7 @@ def grow_path(ws: Workspace, cover: SuctionGrid, cand: Candidates, target: np.nd
             nxt = cand.q[k].copy()
             if on_axis[k]:
                 nxt[2] = cur[2]
-            left -= sweep(cover.covered(cover.voxels_of(cand.tips_ras[k][None])))
+            left -= sweep(cover.swept_by(cand.tips_ras[k][None]))
             relocations += 1
         cur = nxt
         path.append(cur)
@@ -201,8 +197,11 @@ def move_covers(ws: Workspace, cover: SuctionGrid, q: np.ndarray, tips: np.ndarr
         if not runs[i]:
             out.append(np.zeros(0, np.int64))
             continue
-        v = cover.voxels_of(move_tips(ws, q[i], q[i + 1]))
-        out.append(cover.covered(v[ws.tips.mask[tuple(v.T)]]))
+        path = move_tips(ws, q[i], q[i + 1])
+        ijk = cover.nearest(path)
+        ok = np.all((ijk >= 0) & (ijk < cover.shape), axis=1)
+        ok[ok] = ws.tips.mask[tuple(ijk[ok].T)]
+        out.append(cover.swept_by(path[ok]))
     return out
 
 
@@ -235,9 +234,9 @@ def prune_waypoints(ws: Workspace, cover: SuctionGrid, q: np.ndarray, target: np
             old1, old2 = cover_of[(a, k)], cover_of[(k, b)]
             ok = np.linalg.norm(tips[b] - tips[a]) <= jump_mm
             if ok:
-                ok, vox = move_voxels_inside(ws, cover, q[a], q[b])
+                ok, path = move_inside(ws, cover, q[a], q[b])
             if ok:
-                new = cover.covered(vox)
+                new = cover.swept_by(path)
                 both = np.union1d(old1, old2)
                 only_here = both[(counts[both] - np.isin(both, old1) - np.isin(both, old2) <= 0) & is_target[both]]
                 ok = bool(np.isin(only_here, new, assume_unique=True).all())

@@ -14,13 +14,17 @@
 * ``swept_coverage_in_margin``: the part of ``swept_coverage`` swept while the tip keeps the
   safety margin; ``tip_path_outside_margin_fraction``: the share of the tip path closer to the
   wall than the margin (moves between voxels, retractions through vias).
-* Outcome measures: ``removed_ml`` / ``removed_fraction`` (the swept volume), ``residual_ml``,
-  ``margin_loss_ml`` (hematoma minus the margin-shrunk volume), ``meets_residual_15ml``
-  (MISTIE III's end-of-treatment target) and ``meets_reduction_70pct`` (its surgical-performance
-  analysis).
-* ``swept_coverage``: hematoma voxels within ``aspiration_radius`` mm of the
-  sampled tip path; ``predicted_residual_ml``: what that leaves, flagged
-  against the clinical target of at most 15 ml (MISTIE III, ENRICH).
+* Outcome measures, of the **whole clot** (every piece of the chosen segment or label, planned or
+  not: what a surgeon judges): ``total_ml``, ``removed_ml`` / ``removed_fraction`` (the swept
+  volume), ``residual_ml``, ``meets_residual_15ml`` (MISTIE III's end-of-treatment target) and
+  ``meets_reduction_70pct`` (its surgical-performance analysis), the ``pieces`` table and what the
+  pieces the plan does not work in hold (``left_out_ml``). The planned piece's own figures carry its
+  name: ``planned_piece_ml``, ``planned_piece_residual_ml``, ... ``margin_loss_ml`` is the planned
+  piece minus its margin-shrunk volume.
+* ``swept_coverage``: planned-piece voxels whose centre lies within ``aspiration_radius`` mm of the
+  tip path sampled at half a voxel (the exact distance from each sample).
+
+Every measure's label, unit and meaning: :mod:`vcpp.measures`.
 """
 
 from __future__ import annotations
@@ -30,8 +34,9 @@ from scipy import ndimage
 
 from .. import defaults
 from ..robot.entry import transform_points
+from ..volume.grid import SPECK_ML, VoxelGrid
 from .planner import Plan
-from .suction import SuctionGrid
+from .suction import swept_exact
 from ..robot.checks import path_length
 from .workspace import Reachability, Workspace, motion_instants
 
@@ -100,37 +105,78 @@ def residual_pieces_ml(hematoma, removed: np.ndarray, n: int = 3) -> list[float]
     return [float(v * hematoma.voxel_volume_mm3 / 1000) for v in sizes]
 
 
-def outcome(hematoma_ml: float, removed_ml: float, shrunk_ml: float) -> dict:
-    """The outcome measures of a predicted removal: removed and residual volume, the volume lost to
-    the margin, and the two thresholds of the trials (MISTIE III: residual <= 15 ml; its
+def outcome(total_ml: float, removed_ml: float) -> dict:
+    """The outcome measures of a predicted removal from the whole clot (every piece): removed and
+    residual volume, and the two thresholds of the trials (MISTIE III: residual <= 15 ml; its
     surgical-performance analysis: >= 70 % reduction)."""
-    frac = removed_ml / hematoma_ml if hematoma_ml else 0.0
-    residual = hematoma_ml - removed_ml
-    return {"hematoma_ml": hematoma_ml, "removed_ml": removed_ml, "removed_fraction": frac, "residual_ml": residual,
-            "margin_loss_ml": hematoma_ml - shrunk_ml, "meets_residual_15ml": bool(residual <= RESIDUAL_TARGET_ML),
+    frac = removed_ml / total_ml if total_ml else 0.0
+    residual = total_ml - removed_ml
+    return {"total_ml": total_ml, "removed_ml": removed_ml, "removed_fraction": frac, "residual_ml": residual,
+            "meets_residual_15ml": bool(residual <= RESIDUAL_TARGET_ML),
             "meets_reduction_70pct": bool(frac >= defaults.REDUCTION_TARGET)}
 
 
-def sweep_split(ws: Workspace, q: np.ndarray, radius_mm: float) -> tuple[np.ndarray, np.ndarray, float]:
-    """What the tip path of ``q`` sweeps: all of it, the part swept while the tip keeps the safety
-    margin (its nearest voxel in the margin-shrunk volume), and the share of the path's samples
-    (half a voxel apart) where the tip is closer to the wall than the margin."""
+def clot_outcome(clot: VoxelGrid, planned: np.ndarray, swept: np.ndarray) -> dict:
+    """:func:`outcome` of the whole clot ``clot`` (every piece) when ``swept`` (a mask on its grid) is
+    removed, with a table of its pieces: ``pieces`` (largest first; those under ``SPECK_ML`` folded
+    into one ``specks`` row): volume, whether the plan works in it (it touches ``planned``, the
+    planned piece's mask), and what is left of it; ``left_out_ml``: what the pieces the plan does not
+    work in hold; ``left_out_pieces`` how many they are."""
+    v = clot.voxel_volume_mm3 / 1000.0
+    swept = swept & clot.mask
+    out = outcome(clot.volume_ml, float(np.count_nonzero(swept) * v))
+    lab, n = ndimage.label(clot.mask, structure=np.ones((3, 3, 3), bool))
+    size = np.bincount(lab.ravel(), minlength=n + 1)[1:]
+    left = np.bincount(lab[clot.mask & ~swept], minlength=n + 1)[1:]
+    worked = np.bincount(lab[planned & clot.mask], minlength=n + 1)[1:] > 0
+    rows, specks = [], {"piece": "specks", "count": 0, "ml": 0.0, "planned": False, "residual_ml": 0.0}
+    for rank, k in enumerate(np.argsort(-size, kind="stable")):
+        ml, res = float(size[k] * v), float(left[k] * v)
+        if ml >= SPECK_ML or worked[k]:
+            rows.append({"piece": rank + 1, "ml": ml, "planned": bool(worked[k]), "residual_ml": res})
+        else:
+            specks["count"] += 1
+            specks["ml"] += ml
+            specks["residual_ml"] += res
+    if specks["count"]:
+        rows.append(specks)
+    out.update(pieces=rows, left_out_pieces=int(np.count_nonzero(~worked)),
+               left_out_ml=float(size[~worked].sum() * v))
+    return out
+
+
+def planned_piece_outcome(piece: VoxelGrid, swept: np.ndarray, shrunk_ml: float) -> dict:
+    """The planned piece's own figures, under names that say so (the whole clot's are :func:`clot_outcome`)."""
+    removed = float(np.count_nonzero(swept & piece.mask) * piece.voxel_volume_mm3 / 1000.0)
+    ml = piece.volume_ml
+    return {"planned_piece_ml": ml, "planned_piece_removed_ml": removed,
+            "planned_piece_residual_ml": ml - removed, "planned_piece_removed_fraction": removed / ml if ml else 0.0,
+            "shrunk_ml": shrunk_ml, "margin_loss_ml": ml - shrunk_ml}
+
+
+def sweep_split(ws: Workspace, q: np.ndarray, radius_mm: float, clot: VoxelGrid | None = None
+                ) -> tuple[np.ndarray, np.ndarray, float]:
+    """What the tip path of ``q`` sweeps of ``clot`` (default the planned piece ``ws.hematoma``; the
+    same lattice): all of it, the part swept while the tip keeps the safety margin (its nearest voxel
+    in the margin-shrunk volume), and the share of the path's samples (half a voxel apart) where the
+    tip is closer to the wall than the margin."""
+    grid = ws.hematoma if clot is None else clot
     if not len(q):
-        empty = np.zeros(ws.hematoma.shape, bool)
+        empty = np.zeros(grid.shape, bool)
         return empty, empty, 0.0
     pts = transform_points(ws.robot_to_ras, tip_path(ws, q, ws.hematoma.voxel_size / 2))
     ijk = np.rint(ws.tips.ras_to_ijk_points(pts)).astype(np.int64)
     ok = np.all((ijk >= 0) & (ijk < np.array(ws.tips.shape)), axis=1)
     inside = np.zeros(len(pts), bool)
     inside[ok] = ws.tips.mask[tuple(ijk[ok].T)]
-    return (swept_mask(ws, pts, radius_mm), swept_mask(ws, pts[inside], radius_mm),
+    return (swept_exact(grid, pts, radius_mm), swept_exact(grid, pts[inside], radius_mm),
             float(1.0 - inside.mean()) if len(pts) else 0.0)
 
 
 def swept_until(ws: Workspace, q: np.ndarray, radius_mm: float) -> np.ndarray:
     """Per waypoint ``i``: the share of the hematoma's voxels swept by the tip path from the first
     waypoint to waypoint ``i`` (the same rule as ``swept_coverage``: voxels within ``radius_mm`` of the
-    tip sampled at half a voxel, at its nearest voxel centre); the last value is the plan's
+    tip sampled at half a voxel); the last value is the plan's
     ``swept_coverage``. What an execution's progress reports as it reaches each waypoint."""
     grid = ws.hematoma
     n = len(q)
@@ -146,46 +192,21 @@ def swept_until(ws: Workspace, q: np.ndarray, radius_mm: float) -> np.ndarray:
         samples = robot.fk(qs)
         move = np.repeat(np.arange(n - 1), counts)
         owner = move + (np.arange(len(qs)) != starts[move])  # a move's samples count once its end is reached
-    ball = SuctionGrid(grid, radius_mm)
-    ijk = ball.nearest(transform_points(ws.robot_to_ras, samples))
-    ok = np.all((ijk >= 0) & (ijk < ball.shape), axis=1)
-    flat, first = np.unique(ball.flat(ijk[ok]), return_index=True)  # each sample voxel at the first waypoint reaching it
-    owner = owner[ok][first]
-    nb = (flat[:, None] + ball.dflat[None]).ravel()
-    who = np.repeat(owner, len(ball.dflat))
-    keep = ball.pmask[nb]
-    first = np.full(ball.size, n, np.int64)
-    np.minimum.at(first, nb[keep], who[keep])  # each hematoma voxel at the first waypoint sweeping it
+    first = swept_exact(grid, transform_points(ws.robot_to_ras, samples), radius_mm, owner, n).ravel()
     per_waypoint = np.bincount(first[first < n], minlength=n)
     return np.cumsum(per_waypoint) / grid.voxels
 
 
 def within_radius(grid, tip_ras: np.ndarray, radius_mm: float) -> np.ndarray:
     """Voxels of ``grid``'s mask whose centre lies within ``radius_mm`` of one of the RAS points
-    (each point taken at its nearest voxel centre)."""
-    mark = np.zeros(grid.shape, dtype=bool)
-    ijk = np.rint(grid.ras_to_ijk_points(tip_ras)).astype(np.int64)
-    ok = np.all((ijk >= 0) & (ijk < np.array(grid.shape)), axis=1)
-    mark[tuple(ijk[ok].T)] = True
-    if not mark.any():
-        return mark
-    if radius_mm <= 0:
-        return mark & grid.mask
-    # distance from each voxel centre to the nearest marked voxel centre, computed only on the
-    # box the radius can reach around the marked voxels (the same answer, a fraction of the work)
-    pad = np.ceil(radius_mm / np.asarray(grid.spacing, float)).astype(int) + 1
-    lo = np.maximum(ijk[ok].min(axis=0) - pad, 0)
-    hi = np.minimum(ijk[ok].max(axis=0) + pad + 1, np.array(grid.shape))
-    box = tuple(slice(a, b) for a, b in zip(lo, hi))
-    dist = ndimage.distance_transform_edt(~mark[box], sampling=grid.spacing)
-    out = np.zeros(grid.shape, dtype=bool)
-    out[box] = (dist <= radius_mm) & grid.mask[box]
-    return out
+    (the exact distance: :func:`.suction.swept_exact`)."""
+    return swept_exact(grid, tip_ras, radius_mm)
 
 
 def compute_metrics(ws: Workspace, reach: Reachability, plan: Plan, aspiration_radius: float = 2.0,
-                    dwell_s: float = defaults.DWELL_S) -> dict:
-    """All metrics of a plan (see the module docstring). Pure function of its inputs."""
+                    dwell_s: float = defaults.DWELL_S, clot: VoxelGrid | None = None) -> dict:
+    """All metrics of a plan (see the module docstring). ``clot``: the whole clot, every piece, on the
+    planned piece's lattice (default: the planned piece is all of it). Pure function of its inputs."""
     q = plan.q
     robot = ws.robot
     visits = np.nonzero(plan.visit_mask)[0] if len(plan) else []
@@ -199,10 +220,9 @@ def compute_metrics(ws: Workspace, reach: Reachability, plan: Plan, aspiration_r
     else:
         dist_q = cost_sum = est_time = 0.0
     dist_r3 = tip_path_length(ws, q) if len(q) else 0.0
-    swept, in_margin_swept, outside = sweep_split(ws, q, aspiration_radius)
-    swept_ml = float(swept.sum() * ws.hematoma.voxel_volume_mm3 / 1000)
-    result = outcome(ws.hematoma.volume_ml, swept_ml, ws.tips.volume_ml)
-    residual = result["residual_ml"]
+    clot = ws.hematoma if clot is None else clot
+    swept_clot, in_margin_clot, outside = sweep_split(ws, q, aspiration_radius, clot)
+    swept, in_margin_swept = swept_clot & ws.hematoma.mask, in_margin_clot & ws.hematoma.mask
     return {
         "coverage": len(visited_voxels) / n_h if n_h else 0.0,
         "coverage_shrunk": len(visited_voxels) / n_t if n_t else 0.0,
@@ -224,10 +244,19 @@ def compute_metrics(ws: Workspace, reach: Reachability, plan: Plan, aspiration_r
         "swept_coverage": float(swept.sum() / n_h) if n_h else 0.0,
         "swept_coverage_in_margin": float(in_margin_swept.sum() / n_h) if n_h else 0.0,
         "tip_path_outside_margin_fraction": outside,
-        "predicted_residual_ml": float(residual),
-        **result,  # removed_ml, removed_fraction, residual_ml, margin_loss_ml, the two trial thresholds
-        "largest_residual_pieces_ml": residual_pieces_ml(ws.hematoma, swept),
-        "residual_target_ml": RESIDUAL_TARGET_ML,
-        "residual_within_target": result["meets_residual_15ml"],
-        "shrunk_ml": ws.tips.volume_ml,
+        **clot_outcome(clot, ws.hematoma.mask, swept_clot),  # the whole clot: total, removed, residual, meets, pieces
+        **planned_piece_outcome(ws.hematoma, swept, ws.tips.volume_ml),
+        "largest_residual_pieces_ml": residual_pieces_ml(clot, swept_clot),
+        **time_bound(float(np.count_nonzero(swept_clot)) * clot.voxel_volume_mm3, aspiration_radius, robot.v_beta,
+                     est_time),
     }
+
+
+def time_bound(swept_mm3: float, radius_mm: float, tip_speed_mm_s: float, est_time_s: float) -> dict:
+    """The fastest any path sweeps ``swept_mm3``: a ball of ``radius_mm`` moving at ``tip_speed_mm_s``
+    sweeps pi r^2 v mm^3 a second at most (``sweep_bound_s``); ``time_over_bound`` = estimated / bound."""
+    rate = np.pi * radius_mm ** 2 * tip_speed_mm_s
+    if rate <= 0 or swept_mm3 <= 0:  # nothing swept: no bound to hold a time against
+        return {"sweep_bound_s": 0.0, "time_over_bound": None}
+    bound = swept_mm3 / rate
+    return {"sweep_bound_s": float(bound), "time_over_bound": float(est_time_s / bound)}

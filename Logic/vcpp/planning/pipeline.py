@@ -112,7 +112,9 @@ def plan_prepared(request: PlanRequest, prep: Prepared, params: PlannerParams | 
     t0 = time.perf_counter()
     p = plan(prep.workspace, prep.reach, params, request.aspiration_radius_mm)
     t1 = time.perf_counter()
-    metrics = compute_metrics(prep.workspace, prep.reach, p, request.aspiration_radius_mm, request.dwell_s)
+    metrics = compute_metrics(prep.workspace, prep.reach, p, request.aspiration_radius_mm, request.dwell_s,
+                              clot=prep.loaded.clot)
+    metrics["margin_mm"] = float(prep.margin.margin_mm)  # what the figures assume, beside them
     swept = swept_until(prep.workspace, p.q, request.aspiration_radius_mm)
     t2 = time.perf_counter()
     timing = dict(prep.timing, tour_s=t1 - t0, metrics_s=t2 - t1)
@@ -155,3 +157,8 @@ def warm_up() -> None:
     moves_inside(q[:1], q[1:], np.array([0.1]), np.array([3]), 160.0, 160.0, 53.4, 1 / 17, M, mask, 3, 0.5, 10.0)
     path_length(q[:1], q[1:], np.array([0.1]), np.array([3]), 160.0, 160.0, 53.4, 1 / 17)
     greedy_order(q, np.zeros(2), np.ones(2, bool), np.zeros(2, int), np.arange(2), 0, defaults.WEIGHTS, True)
+    from ..volume.grid import VoxelGrid
+    from .suction import SuctionGrid, swept_exact
+
+    swept_exact(VoxelGrid(mask, M), np.zeros((1, 3)), 1.0, np.zeros(1, np.int64), 1)
+    SuctionGrid(VoxelGrid(mask, M), 1.0).swept_by(np.zeros((1, 3)))

@@ -185,7 +185,7 @@ def compare(pre: str | os.PathLike | LoadedVolume, post: str | os.PathLike | Str
     corners = structure_bounds_ras(kind, data)
     corners_pre = corners @ t[:3, :3].T + t[:3, 3] if len(corners) else corners
     grid = covering_grid(pre_lv.grid, corners_pre)
-    pre_mask = embed(pre_lv.grid, grid)
+    pre_mask = embed(pre_lv.clot, grid)  # the whole clot: every piece, planned or not
     post_mask = structure_onto(kind, data, grid, np.linalg.inv(t))
     planned = None
     coverage = None
@@ -195,7 +195,8 @@ def compare(pre: str | os.PathLike | LoadedVolume, post: str | os.PathLike | Str
         if len(tips):
             ijk = np.rint(grid.ras_to_ijk_points(tips)).astype(int)
             planned[tuple(ijk.T)] = True
-        coverage = plan.metrics.get("coverage")
+        # what the plan predicted it removes of the whole clot (older plans: the voxels it stopped at)
+        coverage = plan.metrics.get("removed_fraction", plan.metrics.get("coverage"))
     inputs = {"pre": str(pre_lv.source.get("file", pre)) if isinstance(pre, LoadedVolume) else str(pre),
               "post": str(st.source.get("file", "")), "segment": segment, "post_segment": post_segment,
               "voxel_size_mm": voxel_size, "post_to_pre_ras": t.tolist()}
@@ -209,7 +210,7 @@ REPORT_ROWS = [
     ("post_volume_ml", "post-op volume (ml)", "{:.2f}"),
     ("removed_ml", "removed volume (ml)", "{:.2f}"),
     ("achieved_coverage", "achieved coverage (%)", "pct"),
-    ("planned_coverage", "planned coverage (%)", "pct"),
+    ("planned_coverage", "planned removal (%)", "pct"),
     ("outside_original_ml", "outside the original (ml)", "{:.2f}"),
     ("residual_ml", "residual volume (ml)", "{:.2f}"),
     ("residual_pieces", "residual pieces", "{}"),

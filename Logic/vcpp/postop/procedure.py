@@ -136,7 +136,7 @@ def run_procedure(request: PlanRequest, out_dir: str | os.PathLike, rounds: int 
     warm_up()
     prep = prepare(request)
     pre = prep.loaded
-    truth = pre.grid.with_mask(pre.grid.mask.copy())  # the hematoma as it really is, on the plan's lattice
+    truth = pre.clot.with_mask(pre.clot.mask.copy())  # the whole clot as it really is, on the plan's lattice
     cavity = np.zeros(truth.shape, bool)
     tube = request.robot.name or defaults.TUBE
     result = plan_prepared(request, prep)
@@ -195,7 +195,7 @@ def run_procedure(request: PlanRequest, out_dir: str | os.PathLike, rounds: int 
                 stop = f"round {k} removed only {removed:.2f} ml (less than {min_removed_ml:g} ml)"
                 break
             result = rr.result
-    proc = Procedure(history, stop, pre.grid.volume_ml,
+    proc = Procedure(history, stop, pre.clot.volume_ml,
                      {"rounds": rounds, "stop_ml": stop_ml, "shift": shift, "min_removed_ml": min_removed_ml,
                       "moved_scanner": moved_scanner, "seed": seed, "request": request.to_dict()})
     write_procedure(proc, out)

@@ -183,7 +183,7 @@ def replan(plan: PlanDocument, post: str | os.PathLike | Structure, current_q: n
     m0, m1 = plan.metrics, result.metrics
     changes = {
         "residual_ml": res_ml,
-        "original_hematoma_ml": m0.get("hematoma_ml"),
+        "original_hematoma_ml": m0.get("total_ml", m0.get("hematoma_ml")),
         "reachable_fraction_of_residual": m1["reachable_fraction"],
         "coverage_of_residual": m1["coverage"],
         "swept_coverage_of_residual": m1["swept_coverage"],

@@ -88,6 +88,13 @@ class LoadedVolume:
     warnings: list[str] = field(default_factory=list)
     #: IJK->RAS and shape of the input labelmap's grid (None for meshes): outputs go back onto it
     source_geometry: tuple[np.ndarray, tuple[int, int, int]] | None = None
+    #: every piece of the structure (the whole clot), on ``grid``'s lattice; None: ``grid`` is all of it
+    whole: VoxelGrid | None = None
+
+    @property
+    def clot(self) -> VoxelGrid:
+        """The whole clot, every piece of it, on the planning grid's lattice: what outcome figures count."""
+        return self.whole if self.whole is not None else self.grid
 
 
 def _suffix(path: Path) -> str:
@@ -363,9 +370,10 @@ def load_hematoma(
         grid = resample_isotropic(st.data, 1, voxel_size)
     if grid.voxels == 0:
         raise VCPPError(f"{path}: the structure is smaller than one {voxel_size} mm voxel; use a smaller --voxel-size")
+    whole = grid
     grid, warnings = select_component(grid, component)
     geometry = (st.data.ijk_to_ras, tuple(st.data.data.shape)) if st.kind == "labelmap" else None
-    return LoadedVolume(grid, st.source_ml, st.source, warnings, geometry)
+    return LoadedVolume(grid, st.source_ml, st.source, warnings, geometry, None if grid is whole else whole)
 
 
 @dataclass

@@ -1,0 +1,140 @@
+"""Commands that talk to the robot: execute, clear-emergency, and the simulated controller."""
+
+from __future__ import annotations
+
+import sys
+import time
+
+import numpy as np
+
+from .. import defaults
+from ..errors import VCPPError
+
+
+def cmd_execute(args) -> int:
+    import signal
+
+    from ..link.execution import PlanExecution
+    from ..progress import ProgressReporter
+
+    bar = ProgressReporter(enabled=not args.quiet, quiet_s=0.0)
+
+    def show(ev):
+        if ev.kind == "reached":
+            bar.update(ev.reached, ev.total, f"waypoints  swept {100 * ev.coverage:5.1f} %  left "
+                       + ("--:--" if not np.isfinite(ev.eta_s) else f"{int(ev.eta_s // 60):02d}:{int(ev.eta_s % 60):02d}"))
+        elif ev.kind in ("reconnecting", "phase") and not args.quiet:
+            bar.close()
+            print(f"{ev.kind}: {ev.message}", file=sys.stderr, flush=True)
+
+    ex = PlanExecution(args.plan, args.host, args.port, journal=args.journal, resume=args.resume, window=args.window,
+                       connect_timeout=args.timeout, callback=show, header_version=2 if args.igtl_v2 else 1,
+                       protocol=args.protocol)
+    interrupted = []
+
+    def on_sigint(signum, frame):
+        # Ctrl-C: STOP (or EMERGENCY) goes out from the execution thread, which then waits for the
+        # robot's STATUS and writes the journal; this process waits for that before it exits
+        if not interrupted:
+            print(f"\nvcpp: interrupted: sending {'EMERGENCY' if args.emergency else 'STOP'} to the robot...",
+                  file=sys.stderr, flush=True)
+        interrupted.append(signum)
+        ex.stop(emergency=args.emergency)
+
+    previous = signal.signal(signal.SIGINT, on_sigint)
+    try:
+        ex.start()
+        while ex.wait(0.2) is None:
+            pass
+    finally:
+        signal.signal(signal.SIGINT, previous)
+    bar.close()
+    r = ex.report
+    link = {"stream": "streaming extension", "brp": "plain BRP"}.get(r.protocol, "no session")
+    print(f"{r.outcome}: {r.reached} of {r.total} waypoints executed (last index {r.last_index}), "
+          f"{r.reconnects} reconnection(s), {link}{': ' + r.message if r.message else ''}")
+    if interrupted or r.outcome == "stopped":
+        return 130
+    return 0 if r.outcome == "done" else 3
+
+
+def cmd_clear_emergency(args) -> int:
+    from ..link.protocol import STATUS_OK, Connection, command
+    from ..link.igtl import StatusMessage
+
+    try:
+        conn = Connection.connect(args.host, args.port, args.timeout)
+    except OSError as exc:
+        raise VCPPError(f"cannot reach the robot controller at {args.host}:{args.port} ({exc})") from None
+    try:
+        conn.send(command(1, "START_UP"))
+        deadline = time.monotonic() + args.timeout
+        while time.monotonic() < deadline:
+            m = conn.recv(0.2)
+            if isinstance(m, StatusMessage) and m.device_name == "START_UP":
+                if m.code != STATUS_OK:
+                    raise VCPPError(f"the controller did not clear the emergency stop: {m.error_name} {m.status_string}")
+                print(f"the emergency stop of the robot at {args.host}:{args.port} is cleared; it is in START_UP. "
+                      "Resume with vcpp execute --resume.")
+                return 0
+        raise VCPPError(f"no answer from the controller at {args.host}:{args.port} within {args.timeout:g} s")
+    finally:
+        conn.close()
+
+
+def cmd_controller(args) -> int:
+    from ..link.controller import Faults, run_controller
+    from ..robot.kinematics import resolve_robot
+
+    robot = resolve_robot(None if args.radius else args.tube, args.radius)
+    faults = Faults(args.drop_every, args.stall_after, args.stall_seconds, args.corrupt_sent, args.refuse,
+                    args.startup_error, args.hardware_error_after)
+    run_controller(args.host, args.port, robot, args.time_scale, args.log, faults, args.state)
+    return 0
+
+
+
+def register(command) -> None:
+    """Add this group's commands; ``command(name, help)`` makes a sub-parser."""
+    p = command("execute", "send a plan to the robot controller over OpenIGTLink and monitor it")
+    p.add_argument("plan", help="plan.json")
+    p.add_argument("--host", default=defaults.HOST, help="the controller's address")
+    p.add_argument("--port", type=int, default=defaults.PORT, help="the controller's OpenIGTLink port")
+    p.add_argument("--timeout", type=float, default=defaults.CONNECT_TIMEOUT_S, help="connect timeout in s")
+    p.add_argument("--window", type=int, default=defaults.WINDOW, help="waypoints in flight at most")
+    p.add_argument("--journal", help="journal file (JSON lines) recording every reached waypoint")
+    p.add_argument("--resume", action="store_true", help="continue the execution recorded in --journal")
+    p.add_argument("--emergency", action="store_true", help="Ctrl-C sends EMERGENCY (latched) instead of STOP")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.add_argument("--igtl-v2", action="store_true", help="send OpenIGTLink header version 2")
+    p.add_argument("--protocol", choices=("auto", "stream", "brp"), default="auto",
+                   help="auto: the streaming extension when the controller announces it, plain BRP otherwise; "
+                   "stream: require the extension; brp: plain BRP (one TARGETING + TGT_ + MOVE_TO_TARGET per waypoint)")
+    p.set_defaults(func=cmd_execute)
+
+    p = command("clear-emergency", "clear a latched emergency stop (an operator's decision: check the patient and "
+                "the robot first); the robot goes to START_UP")
+    p.add_argument("--host", default=defaults.HOST, help="the controller's address")
+    p.add_argument("--port", type=int, default=defaults.PORT, help="the controller's OpenIGTLink port")
+    p.add_argument("--timeout", type=float, default=defaults.CONNECT_TIMEOUT_S, help="seconds to wait for the answer")
+    p.set_defaults(func=cmd_clear_emergency)
+
+    p = command("controller", "run the simulated actuator controller: an OpenIGTLink server speaking BRP and the "
+                "vcpp streaming extension")
+    p.add_argument("--host", default=defaults.HOST, help="address to bind")
+    p.add_argument("--port", type=int, default=defaults.PORT, help="port to listen on")
+    p.add_argument("--tube", default=defaults.TUBE, help="the robot's tube: paper-physical, r17, r19, r21, r23")
+    p.add_argument("--radius", type=float, help="a simulation tube of this radius in mm instead of --tube")
+    p.add_argument("--time-scale", type=float, default=1.0, help="x real motion time; 0 = arrive at once")
+    p.add_argument("--log", help="JSON-lines log of every message received and waypoint reached")
+    p.add_argument("--state", help="file where the controller keeps the joints and each plan's last reached waypoint, "
+                   "saved before each REACHED: a restarted controller goes on from it, as a robot with encoders")
+    p.add_argument("--drop-every", type=int, default=0, help="fault: close the connection after every N messages (0: never)")
+    p.add_argument("--stall-after", type=int, default=0, help="fault: stop answering after N messages ... (0: never)")
+    p.add_argument("--stall-seconds", type=float, default=3.0, help="... for this many seconds")
+    p.add_argument("--corrupt-sent", type=int, default=0, help="fault: corrupt the Nth message sent (0: none)")
+    p.add_argument("--refuse", type=int, default=-1, help="fault: refuse the target with this waypoint index (-1: none)")
+    p.add_argument("--startup-error", action="store_true", help="fault: START_UP answers NOT_READY (hardware not present)")
+    p.add_argument("--hardware-error-after", type=float, default=0.0,
+                   help="fault: the actuators fail this many seconds into the first move (0: never)")
+    p.set_defaults(func=cmd_controller)
