@@ -60,6 +60,24 @@ def plan_cmd(seg: Path, traj: Path, out: Path) -> list[str]:
     return [sys.executable, "-m", "vcpp", "plan", str(seg), "--trajectory", str(traj), "--out", str(out)]
 
 
+IMPORT_BUDGET_S = 0.2
+
+
+def import_budget(cmd: list[str]) -> list[tuple[str, float]]:
+    """Top-level imports of a command taking more than IMPORT_BUDGET_S (cumulative, s), from
+    ``python -X importtime``; the picture's child process (matplotlib) reports its own imports too."""
+    r = subprocess.run([cmd[0], "-X", "importtime", *cmd[1:]], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+                       text=True)
+    out = []
+    for line in r.stderr.splitlines():
+        if not line.startswith("import time:") or "|" not in line:
+            continue
+        _, cum, name = (x.strip() for x in line[len("import time:"):].split("|"))
+        if cum.isdigit() and not line.split("|")[2].startswith("  ") and int(cum) / 1e6 > IMPORT_BUDGET_S:
+            out.append((name, int(cum) / 1e6))
+    return out
+
+
 def main() -> None:
     quick = "--quick" in sys.argv
     print(f"machine: {machine()}")
@@ -69,7 +87,7 @@ def main() -> None:
     seg, traj = write_phantom(big, tmp, "big150")
     cases.append(("150 ml", seg, traj))
     run(plan_cmd(cases[0][1], cases[0][2], tmp / "warm"))  # fills the numba cache
-    cols = ["case", "ml", "planned", "wall s", "peak MB", "read", "grid", "reach", "tour", "metric", "plan s",
+    cols = ["case", "ml", "reach", "wall s", "peak MB", "read", "grid", "reach", "tour", "metric", "plan s",
             "files s", "kernels", "transcr. s", "x"]
     widths = [8, 7, 8, 7, 8, 6, 6, 6, 6, 7, 7, 8, 8, 11, 6]
     print("".join(f"{c:>{w}}" for c, w in zip(cols, widths)))
@@ -88,14 +106,17 @@ def main() -> None:
         if not quick:
             e, t = read_trajectory(traj)
             res = transcription_plan(PlanRequest(str(seg), tuple(e), tuple(t)))
-            tr, ratio = f"{res['total_s']:.2f}", f"{res['total_s'] / m['planning_time_s']:.0f}"
+            tr, ratio = f"{res['total_s']:.2f}", f"{res['total_s'] / wall:.1f}"
         vals = [name, f"{m['total_ml']:.1f}", str(m["reachable_voxels"]), f"{wall:.2f}", f"{mb:.0f}",
                 f"{tm['read_s']:.3f}", f"{tm['grid_s']:.3f}", f"{tm['reachability_s']:.3f}", f"{tm['tour_s']:.3f}",
                 f"{tm['metrics_s']:.3f}", f"{m['planning_time_s']:.3f}", f"{tm['outputs_s']:.2f}",
                 f"{tm['warm_up_s']:.2f}", tr, ratio]
         print("".join(f"{v:>{w}}" for v, w in zip(vals, widths)), flush=True)
     print("wall s: process start to exit (every file written); plan s: planning_time_s (read .. metrics); "
-          "x: transcription / plan s")
+          "x: transcription's planning / our wall s (the goal: >= 2)")
+    slow = import_budget(plan_cmd(cases[2][1], cases[2][2], tmp / "imports"))
+    print(f"imports over {IMPORT_BUDGET_S:g} s in `vcpp plan` (cumulative; matplotlib is the picture's own process): "
+          + (", ".join(f"{n} {t:.2f} s" for n, t in slow) or "none"))
     cold = dict(os.environ, NUMBA_CACHE_DIR=str(tmp / "empty-numba-cache"))
     wall, mb, _ = run(plan_cmd(cases[2][1], cases[2][2], tmp / "cold"), env=cold)
     doc = json.loads((tmp / "cold" / "plan.json").read_text())

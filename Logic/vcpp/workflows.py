@@ -41,12 +41,18 @@ def plan_and_write(request: PlanRequest, planners: list[str], out_dir: str | os.
     output set there is replaced only with ``replace_existing``."""
     from .atomic import check_output_folder, staged_folder
 
+    from .outputs.render import Painter
+
     check_output_folder(out_dir, replace_existing)  # before the planning, not after it
     report = progress or ProgressReporter(enabled=False)
-    results, warm_s = _plan_all(request, planners, report)
-    final = Path(out_dir)
-    with staged_folder(out_dir, replace_existing) as stage:
-        made = _write_all(results, planners, stage, tube_at, report, warm_s)
+    painter = Painter()  # loads matplotlib beside the planning, draws beside the other files
+    try:
+        results, warm_s = _plan_all(request, planners, report)
+        final = Path(out_dir)
+        with staged_folder(out_dir, replace_existing) as stage:
+            made = _write_all(results, planners, stage, tube_at, report, warm_s, painter)
+    finally:
+        painter.cancel()
     # the files by their final names, once the set is in place
     moved = [{k: final / v.name for k, v in files.items()} for files in made.files]
     return PlannedFiles(made.results, moved, None if made.overview_picture is None else final / made.overview_picture.name)
@@ -70,12 +76,14 @@ def _plan_all(request: PlanRequest, planners: list[str], report: ProgressReporte
 
 
 def _write_all(results: list, planners: list[str], out: Path, tube_at: Optional[list[int]],
-               report: ProgressReporter, warm_s: float) -> PlannedFiles:
+               report: ProgressReporter, warm_s: float, painter) -> PlannedFiles:
     from .outputs.files import write_outputs
-    from .outputs.render import plot_plans
 
     steps = 1 + len(planners) * 8 + (len(planners) > 1)
     written = []
+    # one picture: the path of one plan, or all planners side by side
+    picture = out / ("path.png" if len(results) == 1 else "planners.png")
+    painter.draw(picture, results, None if len(results) == 1 else planners)
     for n, r in enumerate(results):
         r.timing["warm_up_s"] = warm_s  # beside, never inside, planning_time_s
         prefix = f"{r.plan.params.planner}_" if len(results) > 1 else ""
@@ -84,12 +92,14 @@ def _write_all(results: list, planners: list[str], out: Path, tube_at: Optional[
         def tell(done, total, what, base=base, name=r.plan.params.planner):
             report.update(base + done, steps, f"writing {what} ({name})", force=True)
 
-        written.append(write_outputs(r, out, tube_at=tube_at, picture=len(results) == 1, prefix=prefix, progress=tell))
+        written.append(write_outputs(r, out, tube_at=tube_at, picture=False, prefix=prefix, progress=tell))
+    report.update(steps - 1, steps, "picture", force=True)
+    painter.wait()
     overview = None
-    if len(results) > 1:
-        report.update(steps - 1, steps, "picture of all planners", force=True)
-        overview = out / "planners.png"
-        plot_plans(overview, results, titles=planners)
+    if len(results) == 1:
+        written[0]["picture"] = picture
+    else:
+        overview = picture
     report.update(steps, steps, "done", force=True)
     report.close()
     return PlannedFiles(results, written, overview)

@@ -164,8 +164,6 @@ def write_outputs(result: PlanResult, out_dir: str | os.PathLike, tube_at: list[
     tell = progress or (lambda done, total, what: None)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    ws = result.prepared.workspace
-    p = result.plan
     files = {
         "plan": out / f"{prefix}plan.json",
         "curve": out / f"{prefix}path.mrk.json",
@@ -174,6 +172,34 @@ def write_outputs(result: PlanResult, out_dir: str | os.PathLike, tube_at: list[
         "csv": out / f"{prefix}waypoints.csv",
         "vtp": out / f"{prefix}path.vtp",
     }
+    job = None
+    if picture:  # drawn beside the other files by a child process: the slowest file costs no wait
+        from .render import PictureJob
+
+        files["picture"] = out / f"{prefix}path.png"
+        job = PictureJob(files["picture"], [result])
+    try:
+        _write_the_rest(result, files, tube_at, tell, steps)
+        if job is not None:
+            tell(5, steps, "picture")
+            job.wait()
+    finally:
+        if job is not None:
+            job.cancel()
+    tell(steps - 1, steps, "plan.json")
+    doc = plan_document(result)
+    doc.timing["outputs_s"] = time.perf_counter() - t0
+    doc.timing["total_s"] = result.metrics.get("planning_time_s", 0.0) + doc.timing["outputs_s"]
+    doc.write(files["plan"])
+    result.timing.update(outputs_s=doc.timing["outputs_s"], total_s=doc.timing["total_s"])
+    tell(steps, steps, "done")
+    return files
+
+
+def _write_the_rest(result: PlanResult, files: dict[str, Path], tube_at: list[int] | None,
+                    tell: Callable[[int, int, str], None], steps: int) -> None:
+    ws = result.prepared.workspace
+    p = result.plan
     tell(0, steps, "markups curve")
     labels = [f"{k}-{i}" for i, k in enumerate(p.kind)]
     write_markups(files["curve"], "Curve", p.tip_ras if len(p) else np.zeros((0, 3)), labels,
@@ -200,17 +226,3 @@ def write_outputs(result: PlanResult, out_dir: str | os.PathLike, tube_at: list[
             lines.append(tube_polydata_points(ws.robot, ws.robot_to_ras, p.q[i]))
             names.append(f"tube at waypoint {i % len(p)}")
     write_vtp(files["vtp"], lines, names)
-    if picture:
-        from .render import plot_plans
-
-        tell(5, steps, "picture")
-        files["picture"] = out / f"{prefix}path.png"
-        plot_plans(files["picture"], [result])
-    tell(steps - 1, steps, "plan.json")
-    doc = plan_document(result)
-    doc.timing["outputs_s"] = time.perf_counter() - t0
-    doc.timing["total_s"] = result.metrics.get("planning_time_s", 0.0) + doc.timing["outputs_s"]
-    doc.write(files["plan"])
-    result.timing.update(outputs_s=doc.timing["outputs_s"], total_s=doc.timing["total_s"])
-    tell(steps, steps, "done")
-    return files

@@ -15,6 +15,8 @@ import numpy as np
 
 from ..atomic import write_with
 
+#: Waypoint dots drawn per panel at most (every k-th beyond it; the path line is drawn whole).
+MAX_DOTS = 5000
 _AXES = (("R", "A", 2), ("R", "S", 1), ("A", "S", 0))  # (horizontal, vertical, the axis projected away)
 _INDEX = {"R": 0, "A": 1, "S": 2}
 
@@ -83,6 +85,8 @@ def plot_plans(path: str | os.PathLike, results: list, titles: list[str] | None 
                 # milliseconds this way, where one coloured segment each took seconds)
                 ax.plot(xy[:, 0], xy[:, 1], color="#555555", linewidth=0.25, alpha=0.5, rasterized=True)
                 keep = ~via
+                if keep.sum() > MAX_DOTS:  # a panel ~500 px wide shows no more dots than this apart
+                    keep &= np.arange(len(keep)) % int(np.ceil(keep.sum() / MAX_DOTS)) == 0
                 ax.scatter(xy[keep, 0], xy[keep, 1], c=np.nonzero(keep)[0], cmap="viridis", norm=norm, s=2,
                            linewidths=0, rasterized=True)
                 if via.any():
@@ -110,4 +114,162 @@ def plot_plans(path: str | os.PathLike, results: list, titles: list[str] | None 
                Line2D([], [], marker="*", color="red", markeredgecolor="k", linestyle="", markersize=11, label="start")]
     fig.legend(handles=handles, loc="outside lower center", ncol=5, frameon=False, fontsize=9)
     write_with(path, lambda tmp: fig.savefig(tmp, format="png"), suffix=".png")
+    plt.close(fig)
+
+
+class PictureJob:
+    """A picture drawn by a child process while this one writes the other files (the picture is the
+    slowest file: ~1.5 s of matplotlib for a large plan, on a machine with a core to spare).
+
+    Where processes cannot be forked (not POSIX), the picture is drawn here, at once. ``wait()``
+    returns when the file is written and raises :class:`VCPPError` if the child failed; ``cancel()``
+    stops it (an interrupted command)."""
+
+    def __init__(self, path: str | os.PathLike, results: list, titles: list[str] | None = None):
+        self.pid = None
+        if not hasattr(os, "fork"):  # pragma: no cover - Windows: draw it now
+            plot_plans(path, results, titles)
+            return
+        import signal
+
+        pid = os.fork()
+        if pid == 0:  # the child: draw, write, leave without running the parent's clean-up
+            code = 1
+            try:
+                signal.signal(signal.SIGINT, signal.SIG_DFL)  # Ctrl-C ends the child quietly; the parent reports
+                plot_plans(path, results, titles)
+                code = 0
+            finally:
+                os._exit(code)
+        self.pid = pid
+
+    def wait(self) -> None:
+        if self.pid is None:
+            return
+        _, status = os.waitpid(self.pid, 0)
+        self.pid = None
+        if status != 0:
+            from ..errors import VCPPError
+
+            raise VCPPError("drawing the picture of the plan failed (matplotlib): the other files are written; "
+                            "run again, or report it with the plan.json")
+
+    def cancel(self) -> None:
+        if self.pid is None:
+            return
+        import signal
+
+        try:
+            os.kill(self.pid, signal.SIGKILL)
+            os.waitpid(self.pid, 0)
+        except OSError:  # pragma: no cover - already gone
+            pass
+        self.pid = None
+
+
+class Painter:
+    """A child process that loads matplotlib while this one plans, then draws one picture of plans
+    (:func:`plot_plans`) while this one writes the other files: on a machine with a second core the
+    picture, the slowest file (0.3 s of imports, 1-2 s of drawing), costs the user little or no wait.
+
+    ``draw(path, results, titles)`` hands the plans over (pickled through a temporary file), ``wait()``
+    returns when the picture is written (:class:`VCPPError` if the child failed), ``cancel()`` stops the
+    child (an interrupted or failed command). Where processes cannot be forked, ``draw`` draws at once."""
+
+    def __init__(self):
+        self.pid = None
+        self._w = None
+        self._job = None
+        if not hasattr(os, "fork"):  # pragma: no cover - Windows: draw in this process
+            return
+        import signal
+
+        r, w = os.pipe()
+        pid = os.fork()
+        if pid == 0:  # the child: get matplotlib ready, then wait for the plans
+            code = 1
+            try:
+                signal.signal(signal.SIGINT, signal.SIG_DFL)  # Ctrl-C ends the child quietly; the parent reports
+                os.close(w)
+                _warm_matplotlib()
+                with os.fdopen(r, "rb") as pipe:
+                    name = pipe.read().decode()
+                if name:
+                    import pickle
+
+                    with open(name, "rb") as f:
+                        path, results, titles = pickle.load(f)
+                    os.unlink(name)
+                    plot_plans(path, results, titles)
+                code = 0
+            finally:
+                os._exit(code)
+        os.close(r)
+        self.pid, self._w = pid, w
+
+    def draw(self, path: str | os.PathLike, results: list, titles: list[str] | None = None) -> None:
+        if self.pid is None:
+            plot_plans(path, results, titles)
+            return
+        import pickle
+        import tempfile
+
+        fd, name = tempfile.mkstemp(prefix="vcpp-picture-", suffix=".pickle")
+        with os.fdopen(fd, "wb") as f:
+            pickle.dump((str(path), results, titles), f, protocol=pickle.HIGHEST_PROTOCOL)
+        self._job = name
+        os.write(self._w, name.encode())
+        os.close(self._w)
+        self._w = None
+
+    def wait(self) -> None:
+        if self.pid is None:
+            return
+        if self._w is not None:  # nothing to draw: let the child go
+            os.close(self._w)
+            self._w = None
+        _, status = os.waitpid(self.pid, 0)
+        self.pid = None
+        self._forget_job()
+        if status != 0:
+            from ..errors import VCPPError
+
+            raise VCPPError("drawing the picture of the plan failed (matplotlib): run again, or report it with "
+                            "the plan.json")
+
+    def cancel(self) -> None:
+        if self._w is not None:
+            os.close(self._w)
+            self._w = None
+        if self.pid is not None:
+            import signal
+
+            try:
+                os.kill(self.pid, signal.SIGKILL)
+                os.waitpid(self.pid, 0)
+            except OSError:  # pragma: no cover - already gone
+                pass
+            self.pid = None
+        self._forget_job()
+
+    def _forget_job(self) -> None:
+        if self._job and os.path.exists(self._job):
+            os.unlink(self._job)
+        self._job = None
+
+
+def _warm_matplotlib() -> None:
+    """Import matplotlib (Agg) and draw a tiny figure, so fonts and the renderer are loaded."""
+    import io
+
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig = plt.figure(figsize=(1, 1), dpi=20, layout="constrained")
+    ax = fig.add_subplot()
+    ax.set_title("x")
+    ax.scatter([0], [0], c=[0], cmap="viridis")
+    fig.savefig(io.BytesIO(), format="png")
     plt.close(fig)

@@ -157,8 +157,9 @@ def warm_up() -> None:
     moves_inside(q[:1], q[1:], np.array([0.1]), np.array([3]), 160.0, 160.0, 53.4, 1 / 17, M, mask, 3, 0.5, 10.0)
     path_length(q[:1], q[1:], np.array([0.1]), np.array([3]), 160.0, 160.0, 53.4, 1 / 17)
     greedy_order(q, np.zeros(2), np.ones(2, bool), np.zeros(2, int), np.arange(2), 0, defaults.WEIGHTS, True)
-    from ..volume.grid import VoxelGrid
+    from ..volume.grid import VoxelGrid, sample_masks_onto
     from .suction import SuctionGrid, swept_exact
 
+    sample_masks_onto([mask], M, M, (2, 2, 2))
     swept_exact(VoxelGrid(mask, M), np.zeros((1, 3)), 1.0, np.zeros(1, np.int64), 1)
     SuctionGrid(VoxelGrid(mask, M), 1.0).swept_by(np.zeros((1, 3)))

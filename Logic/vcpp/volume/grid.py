@@ -16,6 +16,7 @@ import numpy as np
 from scipy import ndimage
 
 from ..errors import VCPPError
+from ..jit import njit
 
 #: Full 3-D connectivity (faces, edges and corners) for connected components.
 CONNECTIVITY_26 = np.ones((3, 3, 3), dtype=bool)
@@ -264,36 +265,53 @@ def sample_masks_onto(masks: list[np.ndarray], source_ijk_to_ras: np.ndarray, ij
     for b, m in enumerate(masks):
         src |= (np.asarray(m, bool).astype(np.uint8) << b)
     union = src > 0
-    out_flat = [np.zeros(int(np.prod(shape)), bool) for _ in masks]
     if not union.any():
-        return [o.reshape(shape) for o in out_flat]
+        return [np.zeros(tuple(shape), bool) for _ in masks]
     t = np.eye(4) if target_to_source_ras is None else _check_matrix(target_to_source_ras, "transform")
     m = np.linalg.inv(source_ijk_to_ras) @ t @ np.asarray(ijk_to_ras, float)
     # how far (in source voxels, per axis) a sample can be from its target voxel's centre
     half = 0.5 * (1 - 1 / subsamples) * np.abs(m[:3, :3]).sum(axis=1)
     reach = int(np.ceil(half.max())) + 1
     near = ndimage.binary_dilation(union, structure=np.ones((3, 3, 3), bool), iterations=reach)
-    # target voxels whose centre's nearest source voxel is near the masks
-    idx = np.stack(np.meshgrid(*(np.arange(n) for n in shape), indexing="ij"), axis=-1).reshape(-1, 3)
-    c = np.rint(idx @ m[:3, :3].T + m[:3, 3]).astype(np.int64)
-    lim = np.array(src.shape)
-    inside = np.all((c >= 0) & (c < lim), axis=1)
-    cand = np.nonzero(inside)[0]
-    cand = cand[near[tuple(c[cand].T)]]
-    pts = idx[cand].astype(float)
     offsets = (np.arange(subsamples) + 0.5) / subsamples - 0.5
-    sub = np.stack(np.meshgrid(offsets, offsets, offsets, indexing="ij"), axis=-1).reshape(-1, 3)
-    counts = np.zeros((len(masks), len(cand)), np.int32)
-    for o in sub:
-        p = np.rint((pts + o) @ m[:3, :3].T + m[:3, 3]).astype(np.int64)
-        ok = np.all((p >= 0) & (p < lim), axis=1)
-        bits = np.zeros(len(cand), np.uint8)
-        bits[ok] = src[tuple(p[ok].T)]
-        for b in range(len(masks)):
-            counts[b] += (bits >> b) & 1
-    for b in range(len(masks)):
-        out_flat[b][cand] = 2 * counts[b] > len(sub)
-    return [o.reshape(shape) for o in out_flat]
+    sub = np.ascontiguousarray(np.stack(np.meshgrid(offsets, offsets, offsets, indexing="ij"), axis=-1).reshape(-1, 3))
+    out = np.zeros(tuple(int(v) for v in shape), np.uint8)
+    _majority_bits(src, near, np.ascontiguousarray(m[:3, :4]), sub, len(masks), out)
+    return [(out >> b) & 1 > 0 for b in range(len(masks))]
+
+
+@njit(cache=True)
+def _majority_bits(src, near, m, sub, n_bits, out):  # pragma: no cover - compiled
+    """Per target voxel whose centre's nearest source voxel is ``near`` the masks: for each bit of
+    ``src``, set it in ``out`` when more than half of the subsamples ``sub`` (offsets in target voxels)
+    land, at their nearest source voxel, on a voxel with that bit (``m``: target IJK -> source IJK, 3x4)."""
+    n0, n1, n2 = src.shape
+    counts = np.zeros(8, np.int64)
+    for i in range(out.shape[0]):
+        for j in range(out.shape[1]):
+            for k in range(out.shape[2]):
+                ci = int(np.rint(m[0, 0] * i + m[0, 1] * j + m[0, 2] * k + m[0, 3]))
+                cj = int(np.rint(m[1, 0] * i + m[1, 1] * j + m[1, 2] * k + m[1, 3]))
+                ck = int(np.rint(m[2, 0] * i + m[2, 1] * j + m[2, 2] * k + m[2, 3]))
+                if ci < 0 or cj < 0 or ck < 0 or ci >= n0 or cj >= n1 or ck >= n2 or not near[ci, cj, ck]:
+                    continue
+                counts[:] = 0
+                for s in range(sub.shape[0]):
+                    x, y, z = i + sub[s, 0], j + sub[s, 1], k + sub[s, 2]
+                    pi = int(np.rint(m[0, 0] * x + m[0, 1] * y + m[0, 2] * z + m[0, 3]))
+                    pj = int(np.rint(m[1, 0] * x + m[1, 1] * y + m[1, 2] * z + m[1, 3]))
+                    pk = int(np.rint(m[2, 0] * x + m[2, 1] * y + m[2, 2] * z + m[2, 3]))
+                    if pi < 0 or pj < 0 or pk < 0 or pi >= n0 or pj >= n1 or pk >= n2:
+                        continue
+                    v = src[pi, pj, pk]
+                    for b in range(n_bits):
+                        if (v >> b) & 1:
+                            counts[b] += 1
+                bits = 0
+                for b in range(n_bits):
+                    if 2 * counts[b] > sub.shape[0]:
+                        bits |= 1 << b
+                out[i, j, k] = bits
 
 
 def covering_grid(reference: VoxelGrid, extra_ras: np.ndarray, pad: int = 1) -> VoxelGrid:

@@ -19,13 +19,13 @@ SCHEMA = "https://raw.githubusercontent.com/slicer/slicer/master/Modules/Loadabl
 _FLIP = np.array([-1.0, -1.0, 1.0])
 
 
-def _control_point(n: int, label: str, ras: np.ndarray) -> dict:
+def _control_point(n: int, label: str, lps: list[float]) -> dict:
     return {
         "id": str(n),
         "label": label,
         "description": "",
         "associatedNodeID": "",
-        "position": [float(v) for v in np.asarray(ras, float) * _FLIP],
+        "position": lps,
         "orientation": [-1.0, 0.0, 0.0, 0.0, -1.0, 0.0, 0.0, 0.0, 1.0],
         "selected": True,
         "locked": False,
@@ -49,7 +49,7 @@ def markups_document(kind: str, points_ras: np.ndarray, labels: list[str], name:
                 "fixedNumberOfControlPoints": False,
                 "labelFormat": "%N-%d",
                 "lastUsedControlPointNumber": len(pts),
-                "controlPoints": [_control_point(i + 1, labels[i], p) for i, p in enumerate(pts)],
+                "controlPoints": [_control_point(i + 1, labels[i], p) for i, p in enumerate((pts * _FLIP).tolist())],
                 "measurements": [],
                 "display": {"visibility": True, "opacity": 1.0, "color": list(color), "selectedColor": list(color)},
             }
