@@ -210,3 +210,22 @@ def test_post_op_surface_mesh_is_compared_on_the_pre_op_lattice(spheres, tmp_pat
     vi = lens_ml(R1, R2, d)
     assert rep["remaining_ml"] == pytest.approx(vi, abs=0.03 * 4 / 3 * np.pi * R1**3 / 1000)
     assert rep["post_volume_ml"] == pytest.approx(mesh.volume / 1000, rel=0.03)
+
+
+def test_comparison_picture_axes_point_where_they_say_on_an_oblique_left_handed_grid():
+    from vcpp.postop.comparison import display_axes
+
+    from conftest import rotation
+
+    # an LPS-like oblique grid: i toward the patient's left, j toward posterior, k up; left-handed
+    m = np.eye(4)
+    m[:3, :3] = rotation(0.15, -0.1, 0.2) @ np.diag([-0.7, -0.7, 3.0])
+    m[:3, 0] *= -1 if np.linalg.det(m[:3, :3]) > 0 else 1  # make it left-handed whatever the rotation
+    assert np.linalg.det(m[:3, :3]) < 0
+    axes = display_axes(m)
+    for a, (letter, reversed_) in enumerate(axes):
+        k = "RAS".index(letter)
+        step = m[:3, a] * (-1 if reversed_ else 1)  # one voxel along the displayed direction, RAS mm
+        # drawn this way, moving along the displayed axis moves toward the named direction
+        assert step[k] > 0 and abs(step[k]) == np.max(np.abs(step))
+    assert sorted(x[0] for x in axes) == ["A", "R", "S"]

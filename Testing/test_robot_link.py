@@ -179,3 +179,28 @@ def test_no_controller_fails_fast_with_a_clear_message(plan_file):
     report = PlanExecution(plan_file, port=port, connect_timeout=1.0).run()
     assert report.outcome == "failed" and "cannot reach the robot controller" in report.message
     assert report.reached == 0 and time.monotonic() - t0 < 10
+
+
+def test_a_finished_plan_resumed_says_so_and_records_nothing_new(plan_file, controller, tmp_path):
+    ctl = controller("--time-scale", "0")
+    journal = tmp_path / "j.jsonl"
+    base = [sys.executable, "-m", "vcpp", "execute", str(plan_file), "--port", str(ctl.port), "--quiet"]
+    r = subprocess.run(base + ["--journal", str(journal)], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    n = waypoint_count(plan_file)
+    before = journal.read_bytes()
+    moves = len(ctl.events("reached"))
+    assert moves == n
+    # resumed from its own journal: finished, nothing sent, the journal as it was
+    r = subprocess.run(base + ["--journal", str(journal), "--resume"], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0 and r.stdout.startswith("already finished") and "nothing was sent" in r.stdout
+    assert journal.read_bytes() == before and len(ctl.events("reached")) == moves
+    # a new journal against the controller that finished the plan: its word is recorded once, no 'reached'
+    fresh = tmp_path / "fresh.jsonl"
+    r = subprocess.run(base + ["--journal", str(fresh)], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0 and "already finished" in r.stdout and "controller reports" in r.stdout
+    events = [json.loads(x)["event"] for x in fresh.read_text().splitlines()]
+    assert events == ["start", "finished_before"] and len(ctl.events("reached")) == moves
+    from vcpp.plan.journal import read_journal
+
+    assert read_journal(fresh).last_reached == n - 1  # a re-plan from this journal starts at the end

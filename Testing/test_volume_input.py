@@ -285,6 +285,8 @@ def test_cli_info_json():
         (["study", "{cases}", "--entries", "0", "--out", "{out}"], "--entries must be at least 1"),
         (["info", "{zero}"], "the labelmap is empty"),
         (["controller", "--port", "{busy}"], "uses that port"),
+        (["info", "{ct}"], "looks like an image"),
+        (["plan", "{seg}", "--entry", "0,0,0", "--target", "200,200,200", "--out", "{out}"], "reaches no voxel"),
     ],
 )
 def test_cli_bad_input_is_one_line_exit_2_and_no_output(tmp_path, args, fragment):
@@ -292,6 +294,9 @@ def test_cli_bad_input_is_one_line_exit_2_and_no_output(tmp_path, args, fragment
 
     nrrd.write(str(tmp_path / "flat.nrrd"), np.ones((5, 5), np.uint8))
     nrrd.write(str(tmp_path / "float.nrrd"), np.random.default_rng(0).random((5, 5, 5)),
+               {"space": "left-posterior-superior", "space directions": np.eye(3), "space origin": np.zeros(3)})
+    ct = np.random.default_rng(1).integers(-1000, 2000, (40, 40, 20)).astype(np.int16)  # a CT in Hounsfield units
+    nrrd.write(str(tmp_path / "ct.nrrd"), ct,
                {"space": "left-posterior-superior", "space directions": np.eye(3), "space origin": np.zeros(3)})
     nrrd.write(str(tmp_path / "zero.nrrd"), np.zeros((6, 6, 6), np.uint8),
                {"space": "left-posterior-superior", "space directions": np.eye(3), "space origin": np.zeros(3)})
@@ -306,7 +311,7 @@ def test_cli_bad_input_is_one_line_exit_2_and_no_output(tmp_path, args, fragment
     subst = {"{flat}": tmp_path / "flat.nrrd", "{float}": tmp_path / "float.nrrd",
              "{seg}": PHANTOMS / "case7.seg.nrrd", "{out}": tmp_path / "out",
              "{traj}": PHANTOMS / "case7.trajectory.mrk.json", "{zero}": tmp_path / "zero.nrrd",
-             "{cases}": tmp_path / "cases", "{busy}": str(busy.getsockname()[1])}
+             "{cases}": tmp_path / "cases", "{busy}": str(busy.getsockname()[1]), "{ct}": tmp_path / "ct.nrrd"}
     try:
         r = run_cli(*[subst.get(a, a) for a in args], cwd=tmp_path)
     finally:

@@ -48,6 +48,10 @@ def plan_and_write(request: PlanRequest, planners: list[str], out_dir: str | os.
     painter = Painter()  # loads matplotlib beside the planning, draws beside the other files
     try:
         results, warm_s = _plan_all(request, planners, report)
+        if all(len(r.plan) == 0 for r in results):  # a plan that reaches nothing is no plan: nothing is written
+            why = "; ".join(dict.fromkeys(n for r in results for n in r.plan.notes)) or "nothing is reachable"
+            raise VCPPError(f"the trajectory reaches no voxel of the hematoma inside the margin ({why}): aim the "
+                            "target inside the hematoma, or choose another entry point, tube or margin")
         final = Path(out_dir)
         with staged_folder(out_dir, replace_existing) as stage:
             made = _write_all(results, planners, stage, tube_at, report, warm_s, painter)

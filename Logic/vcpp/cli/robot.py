@@ -50,8 +50,12 @@ def cmd_execute(args) -> int:
         signal.signal(signal.SIGINT, previous)
     bar.close()
     r = ex.report
+    if r.already_finished:
+        print(f"already finished: {r.message}")
+        return 0
     link = {"stream": "streaming extension", "brp": "plain BRP"}.get(r.protocol, "no session")
-    print(f"{r.outcome}: {r.reached} of {r.total} waypoints executed (last index {r.last_index}), "
+    before = f" ({r.before} of them before this run)" if r.before else ""
+    print(f"{r.outcome}: {r.reached} of {r.total} waypoints executed{before} (last index {r.last_index}), "
           f"{r.reconnects} reconnection(s), {link}{': ' + r.message if r.message else ''}")
     if interrupted or r.outcome == "stopped":
         return 130

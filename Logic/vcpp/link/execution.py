@@ -71,6 +71,12 @@ class ExecutionReport:
     message: str = ""
     latencies_s: list[float] = field(default_factory=list)
     protocol: str = ""  # what the link spoke last: "stream" (the extension) or "brp"
+    before: int = 0  # waypoints reached before this run (the journal's, or the controller's word)
+    already_finished: bool = False  # the plan had finished before this run: nothing was sent
+
+
+class _FinishedBefore(Exception):
+    """The controller reports the whole plan reached before this run began."""
 
 
 class PlanExecution:
@@ -164,6 +170,9 @@ class PlanExecution:
 
     def run(self) -> ExecutionReport:
         """Execute synchronously (``start()`` runs this in a thread)."""
+        if self.last + 1 >= len(self.q) and len(self.q):  # the journal shows it finished: nothing to send
+            return self._finished_before(f"the journal {self.journal.path} records all {len(self.q)} waypoints "
+                                         "reached: this plan had already finished; nothing was sent")
         if self.journal and self.last < 0:
             self.journal.write_start(self.pid, self.plan_path, len(self.q), time.time())
         t_start = time.monotonic()
@@ -197,6 +206,14 @@ class PlanExecution:
                 except _StopRequested:
                     outcome = "stopped"
                     break
+                except _FinishedBefore:
+                    conn.close()
+                    conn = None
+                    if self.journal:
+                        self.journal.write(event="finished_before", last_index=len(self.q) - 1, source="controller",
+                                           t=time.time())
+                    return self._finished_before(f"the controller reports all {len(self.q)} waypoints of this plan "
+                                                 "reached before this run: it had already finished; nothing was sent")
                 except ConnectionLost as exc:
                     conn.close()
                     conn = None
@@ -222,9 +239,16 @@ class PlanExecution:
         if self.journal:
             self.journal.write(event=outcome, last_index=self.last, message=message, t=time.time())
         self.report = ExecutionReport(outcome, self.last + 1, len(self.q), self.last, self.reconnects, message,
-                                      self.latencies, self.mode)
+                                      self.latencies, self.mode, before=reached_at_start)
         self._done.set()
         self._emit(self._progress(outcome, message=message or f"{self.last + 1} of {len(self.q)} waypoints executed"))
+        return self.report
+
+    def _finished_before(self, message: str) -> ExecutionReport:
+        self.report = ExecutionReport("done", len(self.q), len(self.q), len(self.q) - 1, 0, message, [], self.mode,
+                                      before=len(self.q), already_finished=True)
+        self._done.set()
+        self._emit(self._progress("done", message=message))
         return self.report
 
     def _halt(self, conn: Connection | None) -> None:
@@ -483,6 +507,8 @@ class PlanExecution:
         controller_last = int(ka.subcode)
         if controller_last >= len(self.q):
             raise VCPPError(f"the controller reports waypoint {controller_last} reached, but the plan has {len(self.q)}")
+        if controller_last == len(self.q) - 1 and self.last < 0 and not self.reconnects:
+            raise _FinishedBefore  # the controller ran the whole plan before this run: nothing to send or record
         # reached while our link was down: the controller's word, recorded so a crash does not repeat them
         self._record_reached(controller_last, source="controller")
         conn.send(joints_query())

@@ -78,6 +78,13 @@ def read_journal(path: str | os.PathLike, plan_id: Optional[str] = None) -> Jour
                     rec.reached_t.append(float(ev["t"]))
             except (KeyError, TypeError, ValueError):
                 continue
+        elif kind == "finished_before":  # the controller's word that the whole plan was reached earlier
+            try:
+                last = int(ev["last_index"])
+            except (KeyError, TypeError, ValueError):
+                continue
+            rec.reached = list(range(last + 1))
+            rec.outcome = "done"
         elif kind in ("done", "stopped", "failed"):
             rec.outcome = kind
     return rec

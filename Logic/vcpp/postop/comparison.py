@@ -237,6 +237,19 @@ def report_csv(rep: dict) -> str:
     return buf.getvalue()
 
 
+def display_axes(ijk_to_ras: np.ndarray) -> list[tuple[str, bool]]:
+    """Per grid axis (i, j, k): the patient direction its display points to (``R``, ``A`` or ``S``: the
+    RAS axis it is closest to) and whether it must be reversed so that it points that way (a grid axis
+    running toward L, P or I, as CT grids in LPS do). Pictures draw each axis reversed where it says, so
+    right is right and anterior is up whatever the scanner's axes."""
+    m = np.asarray(ijk_to_ras, float)[:3, :3]
+    out = []
+    for a in range(3):
+        k = int(np.argmax(np.abs(m[:, a])))
+        out.append(("RAS"[k], bool(m[k, a] < 0)))
+    return out
+
+
 def plot_comparison(path: str | os.PathLike, cmp: Comparison) -> None:
     """Three orthogonal slices through the pre-op centroid (removed, remaining, outside; the planned
     coverage outlined), in mm along the grid's axes, each titled with where it cuts (RAS mm)."""
@@ -254,22 +267,26 @@ def plot_comparison(path: str | os.PathLike, cmp: Comparison) -> None:
     for name, mask in (("Removed", cmp.removed), ("Remaining", cmp.remaining), ("Outside original", cmp.outside)):
         rgb[mask] = COLORS[name]
     spacing = np.linalg.norm(g.ijk_to_ras[:3, :3], axis=0)
-    # each grid axis named by the RAS direction it is closest to (the grid keeps the CT's axes)
-    names = ["RAS"[int(np.argmax(np.abs(g.ijk_to_ras[:3, a])))] for a in range(3)]
+    # each grid axis drawn toward the patient direction it is closest to, reversed where it runs the other way
+    axes_dir = display_axes(g.ijk_to_ras)
     centre_ras = g.ijk_to_ras_points(c[None])[0]
+    from ..outputs.render import orientation_letters
     fig, axes = plt.subplots(1, 3, figsize=(15, 5.2), dpi=100, layout="constrained")
     for ax, drop in zip(axes, (2, 1, 0)):
         h, v = [a for a in range(3) if a != drop]
         sl = [slice(None)] * 3
         sl[drop] = c[drop]
-        img = rgb[tuple(sl)]
+        flip = tuple(slice(None, None, -1) if axes_dir[a][1] else slice(None) for a in (h, v))
+        img = rgb[tuple(sl)][flip]
         extent = (0, img.shape[0] * spacing[h], 0, img.shape[1] * spacing[v])
         ax.imshow(np.transpose(img, (1, 0, 2)), origin="lower", interpolation="nearest", extent=extent)
         if cmp.planned is not None and cmp.planned[tuple(sl)].any():
-            ax.contour(cmp.planned[tuple(sl)].T.astype(float), levels=[0.5], colors=[COLORS["Planned coverage"]],
+            ax.contour(cmp.planned[tuple(sl)][flip].T.astype(float), levels=[0.5], colors=[COLORS["Planned coverage"]],
                        linewidths=1.2, extent=extent, origin="lower")
-        ax.set_xlabel(f"grid axis {'ijk'[h]} (~{names[h]}), mm")
-        ax.set_ylabel(f"grid axis {'ijk'[v]} (~{names[v]}), mm")
+        for setter, a in ((ax.set_xlabel, h), (ax.set_ylabel, v)):
+            letter, reversed_ = axes_dir[a]
+            setter(f"toward {letter} (grid axis {'ijk'[a]}{', reversed' if reversed_ else ''}), mm")
+        orientation_letters(ax, axes_dir[h][0], axes_dir[v][0])
         ax.set_title(f"slice {'ijk'[drop]} = {c[drop]} through R {centre_ras[0]:.1f}, A {centre_ras[1]:.1f}, "
                      f"S {centre_ras[2]:.1f} mm", fontsize=9)
     rep = cmp.report()

@@ -154,7 +154,21 @@ def _check_integer_labels(data: np.ndarray, path: Path) -> np.ndarray:
         return data.astype(np.int32)
     if data.dtype.kind not in "iub":
         raise VCPPError(f"{path} has voxel type {data.dtype}, not an integer labelmap")
+    if data.dtype.kind in "iu" and data.size:
+        lo, hi = int(data.min()), int(data.max())
+        # labels are small non-negative numbers; a CT (Hounsfield units) has negative values or hundreds
+        # of distinct ones (counted on a sample: a whole CT has tens of millions of voxels)
+        distinct = len(np.unique(data.ravel()[:: max(1, data.size // 2_000_000)])) if hi > MAX_LABELS else 0
+        if lo < 0 or distinct > MAX_LABELS:
+            raise VCPPError(
+                f"{path} holds values from {lo} to {hi}" + (f" ({distinct}+ distinct)" if distinct else "")
+                + ": it looks like an image (a CT scan?), not a labelmap; export the segmentation "
+                "(Segmentations module) and give that file")
     return data
+
+
+#: More distinct values than this (or any negative one) make an integer volume an image, not a labelmap.
+MAX_LABELS = 100
 
 
 def read_segmentation(path: str | os.PathLike) -> Segmentation:
