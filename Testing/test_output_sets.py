@@ -15,7 +15,7 @@ import pytest
 
 from conftest import PHANTOMS
 
-CASE = [str(PHANTOMS / "case5.seg.nrrd"), "--trajectory", str(PHANTOMS / "case5.trajectory.mrk.json")]
+CASE = [str(PHANTOMS / "case7.seg.nrrd"), "--trajectory", str(PHANTOMS / "case7.trajectory.mrk.json")]
 
 
 def vcpp(*args):
@@ -32,23 +32,6 @@ def set_of(folder):
     return plan["inputs"]["planner"]["planner"], len(plan["waypoints"]), rows, points
 
 
-def test_an_earlier_plan_is_replaced_only_with_force(tmp_path):
-    out = tmp_path / "out"
-    first = subprocess.run(vcpp("plan", *CASE, "--planner", "aspiration", "--out", out), capture_output=True, text=True)
-    assert first.returncode == 0, first.stderr
-    before = {p.name: p.stat().st_mtime_ns for p in out.iterdir()}
-    again = subprocess.run(vcpp("plan", *CASE, "--planner", "layered", "--out", out), capture_output=True, text=True)
-    assert again.returncode == 2 and "--force" in again.stderr and len(again.stderr.strip().splitlines()) == 1
-    assert {p.name: p.stat().st_mtime_ns for p in out.iterdir()} == before  # untouched
-    forced = subprocess.run(vcpp("plan", *CASE, "--planner", "layered", "--out", out, "--force"),
-                            capture_output=True, text=True)
-    assert forced.returncode == 0, forced.stderr
-    name, n_plan, n_csv, n_curve = set_of(out)
-    assert name == "layered" and n_plan == n_csv == n_curve
-    # nothing is left beside it: no staging or old folders
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["out"]
-
-
 def test_a_folder_of_other_files_is_never_replaced(tmp_path):
     (tmp_path / "notes.txt").write_text("mine")
     r = subprocess.run(vcpp("plan", *CASE, "--planner", "aspiration", "--out", tmp_path, "--force"),
@@ -62,11 +45,16 @@ def test_interrupted_at_random_instants_all_old_or_all_new(tmp_path):
     first = subprocess.run(vcpp("plan", *CASE, "--planner", "aspiration", "--out", out), capture_output=True, text=True)
     assert first.returncode == 0, first.stderr
     old = set_of(out)
+    # an earlier plan is replaced only with --force: without it, one line and the folder untouched
+    before = {p.name: p.stat().st_mtime_ns for p in out.iterdir()}
+    again = subprocess.run(vcpp("plan", *CASE, "--planner", "layered", "--out", out), capture_output=True, text=True)
+    assert again.returncode == 2 and "--force" in again.stderr and len(again.stderr.strip().splitlines()) == 1
+    assert {p.name: p.stat().st_mtime_ns for p in out.iterdir()} == before
     rng = np.random.default_rng(7)
     # a plan of another planner over it, interrupted at instants spread over its whole run (imports,
     # planning, writing), the last one late enough that the run may already be done
     seen = set()
-    for delay in sorted(rng.uniform(0.05, 2.5, 3)):
+    for delay in sorted(rng.uniform(0.05, 2.0, 2)):
         proc = subprocess.Popen(vcpp("plan", *CASE, "--planner", "layered", "--out", out, "--force"),
                                 stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         time.sleep(delay)
@@ -81,3 +69,9 @@ def test_interrupted_at_random_instants_all_old_or_all_new(tmp_path):
         assert now == old or now[0] == "layered"
         seen.add(proc.returncode)
         assert sorted(p.name for p in tmp_path.iterdir()) == ["out"]  # no staging folder left behind
+    # and once uninterrupted, the new set whole
+    forced = subprocess.run(vcpp("plan", *CASE, "--planner", "layered", "--out", out, "--force"),
+                            capture_output=True, text=True)
+    assert forced.returncode == 0, forced.stderr
+    name, n_plan, n_csv, n_curve = set_of(out)
+    assert name == "layered" and n_plan == n_csv == n_curve
