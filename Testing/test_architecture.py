@@ -75,7 +75,7 @@ FLOORS = [
     {"plan"},
     {"planning", "link"},
     {"outputs", "trajectory"},
-    {"margins", "postop", "study"},
+    {"margins", "postop", "study", "trajectory_set"},
     {"workflows"},
     {"cli"},
     {"__main__"},

@@ -15,7 +15,7 @@ from scipy.spatial import cKDTree
 from conftest import ROOT, labelmap_of, rotation, write_nrrd_labelmap
 
 NEAR_C, NEAR_R = np.array([10.0, 20.0, 30.0]), 13.0
-FAR_C, FAR_R = np.array([48.0, 20.0, 30.0]), 6.0  # 38 mm away: 19 mm of brain between the two
+FAR_C, FAR_R = np.array([48.0, 20.0, 30.0]), 10.0  # 38 mm away: 15 mm of brain between the two
 VOXEL = 1.0
 
 

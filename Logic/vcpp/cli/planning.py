@@ -230,6 +230,8 @@ def cmd_trajectory(args) -> int:
             entry = tuple(read_control_points(args.entry_region)[1].mean(axis=0))
     robot = None if (args.tube or args.radius) else resolve_robot(tubes[0])
     req = request_from_args(args, args.planner, entry=entry, target=tgt, robot=robot)
+    if args.trajectories is not None:
+        return _trajectory_set(args, req)
     report = ProgressReporter()
     res = search(req, target, args.entry_region, args.cone, args.candidates, tubes,
                  progress=lambda d, n, w: report.update(d, n, w))
@@ -254,6 +256,40 @@ def cmd_trajectory(args) -> int:
         print(f"plan {i + 1}: {m['waypoints']} waypoints, about {m['est_time_min']:.0f} min, predicted whole-clot "
               f"residual {m['residual_ml']:.2f} ml; wrote {made.files[0]['plan']}")
     print(f"wrote {', '.join(str(f) for f in files.values())}")
+    return 0
+
+
+def _trajectory_set(args, req) -> int:
+    from ..progress import ProgressReporter
+    from ..trajectory_set import plan_trajectory_set
+
+    if args.trajectories < 1:
+        raise VCPPError(f"--trajectories must be at least 1, got {args.trajectories}")
+    if args.burr_holes < 1:
+        raise VCPPError(f"--burr-holes must be at least 1, got {args.burr_holes}")
+    report = ProgressReporter()
+    pset = plan_trajectory_set(req, args.out, args.trajectories, args.burr_holes, args.cone, args.candidates,
+                               progress=lambda d, n, w: report.update(d, n, w), replace_existing=args.force)
+    report.close()
+    o = pset.outcome
+    print(f"{len(pset.trajectories)} trajectories through {pset.holes} burr hole(s), chosen and planned in "
+          f"{pset.seconds:.1f} s ({req.params.planner} planner, tube {req.robot.name}, {req.margin_mm:g} mm margin, "
+          f"{req.aspiration_radius_mm:g} mm suction)")
+    print(f"{'#':>2} {'burr hole':>9} {'adds ml':>8} {'through tissue mm':>18}  least distance to avoided structures")
+    for k, t in enumerate(pset.trajectories, start=1):
+        dist = ", ".join(f"{n} {d:.1f} mm" for n, d in t.risk.get("least_distance_mm", {}).items()) or "-"
+        tissue = t.risk.get("tissue_path_mm")
+        print(f"{k:>2} {t.burr_hole:>9} {t.added_removed_ml:8.2f} {tissue if tissue is None else round(tissue, 1):>18}  {dist}")
+    print(f"{'with':>6} {'residual ml':>12} {'removed':>8}  <=15 ml  >=70 %")
+    for row in pset.by_count:
+        print(f"{row['trajectories']:>6} {row['residual_ml']:12.2f} {100 * row['removed_fraction']:7.1f}%  "
+              f"{'yes' if row['meets_residual_15ml'] else 'no':>7}  {'yes' if row['meets_reduction_70pct'] else 'no':>6}")
+    from ..measures import verdict_line
+
+    print(verdict_line({**o, "margin_mm": req.margin_mm, "aspiration_radius_mm": req.aspiration_radius_mm}))
+    out = Path(args.out)
+    print(f"wrote {out / 'plan_set.json'}, {out / 'plan_set.png'}, trajectory_N.mrk.json and trajectory_N/ (a plan each); "
+          f"run them with: vcpp execute {out / 'plan_set.json'}")
     return 0
 
 
@@ -357,6 +393,10 @@ def register(command) -> None:
     p.add_argument("--candidates", type=int, default=50, help="candidate directions (each with every tube)")
     p.add_argument("--tubes", default=defaults.TUBE, help="tubes to try: radii in mm, names, or FROM:TO:STEP")
     p.add_argument("--plans", dest="best", type=int, default=3, help="full plans (and markups lines) for the best N")
+    p.add_argument("--trajectories", type=int, help="a plan set of up to K trajectories, each chosen for what it adds "
+                   "to the earlier ones and planned on what they leave (plan_set.json)")
+    p.add_argument("--burr-holes", type=int, default=1, help="with --trajectories: burr holes at most (re-angling "
+                   "through the first comes before a new one)")
     p.add_argument("--planner", default="aspiration", help=f"planner of those plans. {planner_help()}")
     add_output(p, "search")
     p.set_defaults(func=cmd_trajectory)

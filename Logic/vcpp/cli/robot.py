@@ -15,6 +15,7 @@ def cmd_execute(args) -> int:
     import signal
 
     from ..link.execution import PlanExecution
+    from ..plan.plan_set import is_plan_set
     from ..progress import ProgressReporter
 
     bar = ProgressReporter(enabled=not args.quiet, quiet_s=0.0)
@@ -27,10 +28,17 @@ def cmd_execute(args) -> int:
             bar.close()
             print(f"{ev.kind}: {ev.message}", file=sys.stderr, flush=True)
 
-    ex = PlanExecution(args.plan, args.host, args.port, journal=args.journal, resume=args.resume, window=args.window,
-                       connect_timeout=args.timeout, callback=show, header_version=2 if args.igtl_v2 else 1,
-                       protocol=args.protocol)
+    current: list[PlanExecution] = []
     interrupted = []
+
+    def make(plan, journal, resume):
+        ex = PlanExecution(plan, args.host, args.port, journal=journal, resume=resume, window=args.window,
+                           connect_timeout=args.timeout, callback=show, header_version=2 if args.igtl_v2 else 1,
+                           protocol=args.protocol)
+        current[:] = [ex]
+        if interrupted:  # Ctrl-C came between two plans of a set: this one does not start
+            ex.stop(emergency=args.emergency)
+        return ex
 
     def on_sigint(signum, frame):
         # Ctrl-C: STOP (or EMERGENCY) goes out from the execution thread, which then waits for the
@@ -39,8 +47,14 @@ def cmd_execute(args) -> int:
             print(f"\nvcpp: interrupted: sending {'EMERGENCY' if args.emergency else 'STOP'} to the robot...",
                   file=sys.stderr, flush=True)
         interrupted.append(signum)
-        ex.stop(emergency=args.emergency)
+        for ex in current:
+            ex.stop(emergency=args.emergency)
+        if not current:
+            raise KeyboardInterrupt
 
+    if is_plan_set(args.plan):
+        return _execute_set(args, make, on_sigint, bar, interrupted)
+    ex = make(args.plan, args.journal, args.resume)
     previous = signal.signal(signal.SIGINT, on_sigint)
     try:
         ex.start()
@@ -49,17 +63,57 @@ def cmd_execute(args) -> int:
     finally:
         signal.signal(signal.SIGINT, previous)
     bar.close()
-    r = ex.report
+    return _report(ex.report, interrupted)
+
+
+def _report(r, interrupted, prefix: str = "") -> int:
     if r.already_finished:
-        print(f"already finished: {r.message}")
+        print(f"{prefix}already finished: {r.message}")
         return 0
     link = {"stream": "streaming extension", "brp": "plain BRP"}.get(r.protocol, "no session")
     before = f" ({r.before} of them before this run)" if r.before else ""
-    print(f"{r.outcome}: {r.reached} of {r.total} waypoints executed{before} (last index {r.last_index}), "
+    print(f"{prefix}{r.outcome}: {r.reached} of {r.total} waypoints executed{before} (last index {r.last_index}), "
           f"{r.reconnects} reconnection(s), {link}{': ' + r.message if r.message else ''}")
     if interrupted or r.outcome == "stopped":
         return 130
     return 0 if r.outcome == "done" else 3
+
+
+def _execute_set(args, make, on_sigint, bar, interrupted) -> int:
+    import signal
+
+    from ..link.set_execution import run_plan_set
+
+    if args.journal:
+        raise VCPPError("a plan set keeps one journal per plan beside plan_set.json: leave out --journal "
+                        "(resume with --resume)")
+
+    def confirm(k, n, text):
+        if args.yes:
+            print(f"{text}: going on (--yes)", flush=True)
+            return True
+        bar.close()
+        print(f"{text}; then press Enter to go on (Ctrl-C stops)", flush=True)
+        try:
+            return sys.stdin.readline() != ""
+        except KeyboardInterrupt:
+            return False
+
+    previous = signal.signal(signal.SIGINT, on_sigint)
+    try:
+        out = run_plan_set(args.plan, args.host, args.port, resume=args.resume, confirm=confirm, make=make)
+    finally:
+        signal.signal(signal.SIGINT, previous)
+    bar.close()
+    code = 0
+    for k, r in enumerate(out.reports, start=1):
+        code = max(code, _report(r, interrupted, prefix=f"trajectory {k}: "))
+    if out.outcome == "done":
+        print(f"the set is done: {len(out.reports)} trajectories executed")
+    elif out.message and not out.reports or out.outcome == "stopped":
+        print(out.message)
+        code = max(code, 130)
+    return code
 
 
 def cmd_clear_emergency(args) -> int:
@@ -100,8 +154,9 @@ def cmd_controller(args) -> int:
 
 def register(command) -> None:
     """Add this group's commands; ``command(name, help)`` makes a sub-parser."""
-    p = command("execute", "send a plan to the robot controller over OpenIGTLink and monitor it")
-    p.add_argument("plan", help="plan.json")
+    p = command("execute", "send a plan (or a plan set, one trajectory after the other) to the robot controller "
+                "over OpenIGTLink and monitor it")
+    p.add_argument("plan", help="plan.json, or plan_set.json of vcpp trajectory --trajectories K")
     p.add_argument("--host", default=defaults.HOST, help="the controller's address")
     p.add_argument("--port", type=int, default=defaults.PORT, help="the controller's OpenIGTLink port")
     p.add_argument("--timeout", type=float, default=defaults.CONNECT_TIMEOUT_S, help="connect timeout in s")
@@ -111,6 +166,8 @@ def register(command) -> None:
     p.add_argument("--emergency", action="store_true", help="Ctrl-C sends EMERGENCY (latched) instead of STOP")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.add_argument("--igtl-v2", action="store_true", help="send OpenIGTLink header version 2")
+    p.add_argument("--yes", action="store_true", help="a plan set: go on to the next trajectory without waiting for "
+                   "the operator (batch runs; the robot must be re-docked or re-angled by then)")
     p.add_argument("--protocol", choices=("auto", "stream", "brp"), default="auto",
                    help="auto: the streaming extension when the controller announces it, plain BRP otherwise; "
                    "stream: require the extension; brp: plain BRP (one TARGETING + TGT_ + MOVE_TO_TARGET per waypoint)")
