@@ -57,7 +57,7 @@ _P = int(round(100 * REDUCTION_TARGET))
 #: Every measure, in the order reports show them.
 MEASURES: tuple[Measure, ...] = (
     # the whole clot: what a surgeon judges
-    Measure("total_ml", "whole clot (all pieces)", "ml", 2, "volume of every piece of the chosen segment or label"),
+    Measure("total_ml", "whole clot, every piece", "ml", 2, "volume of every piece of the chosen segment or label"),
     Measure("removed_ml", "predicted removal", "ml", 2,
             "whole-clot volume whose voxel centres lie within the aspiration radius of the sampled tip path"),
     Measure("removed_fraction", "predicted removal of the whole clot", "%", 1, "removed_ml / total_ml"),
