@@ -84,7 +84,8 @@ def free_port() -> int:
 
 @pytest.fixture(scope="module")
 def plan_file(tmp_path_factory):
-    """A real plan of the smallest shipped case (about 1 800 waypoints)."""
+    """A real plan of the smallest shipped case with a 7 mm margin (546 waypoints: enough for every
+    link scenario, a third of the messages of the 5 mm plan)."""
     from vcpp.outputs.files import write_outputs
     from vcpp.plan.document import PlanRequest
     from vcpp.planning.pipeline import run_plan
@@ -92,7 +93,8 @@ def plan_file(tmp_path_factory):
     from vcpp.volume.markups import read_trajectory
 
     e, t = read_trajectory(PHANTOMS / "case7.trajectory.mrk.json")
-    res = run_plan(PlanRequest(str(PHANTOMS / "case7.seg.nrrd"), tuple(e), tuple(t), robot=robot_by_name("r17")))
+    res = run_plan(PlanRequest(str(PHANTOMS / "case7.seg.nrrd"), tuple(e), tuple(t), robot=robot_by_name("r17"),
+                               margin_mm=7.0))
     out = tmp_path_factory.mktemp("plan")
     return write_outputs(res, out, picture=False)["plan"]
 

@@ -47,7 +47,7 @@ def test_whole_plan_executed_once_in_order(plan_file, controller, tmp_path):
 
 
 def test_dropped_connections_resume_without_skipping_or_repeating(plan_file, controller):
-    ctl = controller("--time-scale", "0", "--drop-every", "700")
+    ctl = controller("--time-scale", "0", "--drop-every", "200")
     report = PlanExecution(plan_file, port=ctl.port).run()
     n = waypoint_count(plan_file)
     assert report.outcome == "done" and report.reconnects >= 3

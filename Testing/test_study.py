@@ -135,16 +135,28 @@ def test_failed_runs_are_recorded_and_the_study_goes_on(cases, tmp_path, monkeyp
     assert "1 failed" in (tmp_path / "o" / "report.md").read_text()
 
 
-def test_tube_selection_recommends_largest_coverage_then_shortest_path():
+def test_tube_selection_recommends_the_least_whole_clot_residual_then_shortest_path():
     from vcpp.volume.markups import read_trajectory
 
     e, t = read_trajectory(PHANTOMS / "case7.trajectory.mrk.json")
     req = PlanRequest(str(PHANTOMS / "case7.seg.nrrd"), tuple(e), tuple(t))
     rows, best = select_tube(req, ["r17", "r19", "r23"])
     assert [r["tube"] for r in rows] == ["r17", "r19", "r23"]
-    top = max(r["coverage"] for r in rows)
-    tied = [r for r in rows if abs(r["coverage"] - top) < 1e-12]
-    assert best["coverage"] == top and best["dist_r3"] == min(r["dist_r3"] for r in tied)
+    least = min(r["residual_ml"] for r in rows)
+    tied = [r for r in rows if abs(r["residual_ml"] - least) < 1e-6]
+    assert best["residual_ml"] == least and best["dist_r3"] == min(r["dist_r3"] for r in tied)
+
+
+def test_study_progress_in_a_log_is_lines_and_counts_say_what_they_count(tmp_path):
+    one = tmp_path / "one"
+    one.mkdir()
+    shutil.copy(PHANTOMS / "case7.seg.nrrd", one)
+    r = subprocess.run([sys.executable, "-m", "vcpp", "study", str(one), "--entries", "2", "--radii", "17",
+                        "--planners", "layered,vcpp", "--workers", "1", "--out", str(tmp_path / "out")],
+                       capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    assert "\r" not in r.stderr and "\r" not in r.stdout  # stderr is a pipe here: lines, not a redrawn bar
+    assert "4 plans" in r.stdout and "(2 layered plans)" in r.stdout  # the per-tube mean is of the first planner
 
 
 def test_a_folder_holding_another_study_is_refused(cases, tmp_path):

@@ -84,6 +84,9 @@ def test_the_command_line_reports_the_whole_clot_and_names_what_is_left_out(two_
                         "aspiration", "--out", str(tmp_path / "out")], capture_output=True, text=True)
     assert r.returncode == 0, r.stderr
     assert f"{far_ml:.1f} ml of the clot lies in 1 piece this trajectory does not reach" in r.stdout
+    # the headline is what the plan removes of the whole clot; the voxels it stops at are named as such
+    assert "aspiration: whole clot" in r.stdout and "voxels stopped at (paper's coverage)" in r.stdout
+    assert "coverage of the hematoma" not in r.stdout
     plan = json.loads((tmp_path / "out" / "plan.json").read_text())
     assert plan["metrics"]["left_out_ml"] == pytest.approx(far_ml)
     r = subprocess.run([sys.executable, "-m", "vcpp", "info", str(path), *traj, "--margin", "2", "--json"],

@@ -45,6 +45,7 @@ set(VCPP_LOGIC_SCRIPTS
   vcpp/link/execution.py
   vcpp/link/igtl.py
   vcpp/link/protocol.py
+  vcpp/link/set_execution.py
   vcpp/margins.py
   vcpp/measures.py
   vcpp/outputs/__init__.py
@@ -53,6 +54,7 @@ set(VCPP_LOGIC_SCRIPTS
   vcpp/plan/__init__.py
   vcpp/plan/document.py
   vcpp/plan/journal.py
+  vcpp/plan/plan_set.py
   vcpp/planning/__init__.py
   vcpp/planning/aspiration.py
   vcpp/planning/interface.py
@@ -77,6 +79,7 @@ set(VCPP_LOGIC_SCRIPTS
   vcpp/robot/kinematics.py
   vcpp/study.py
   vcpp/trajectory.py
+  vcpp/trajectory_set.py
   vcpp/volume/__init__.py
   vcpp/volume/grid.py
   vcpp/volume/io.py

@@ -75,7 +75,7 @@ def import_budget(cmd: list[str]) -> list[tuple[str, float]]:
         _, cum, name = (x.strip() for x in line[len("import time:"):].split("|"))
         if cum.isdigit() and not line.split("|")[2].startswith("  ") and int(cum) / 1e6 > IMPORT_BUDGET_S:
             out.append((name, int(cum) / 1e6))
-    return out
+    return list(dict.fromkeys(out))  # a forked child repeats its parent's buffered lines
 
 
 def main() -> None:
