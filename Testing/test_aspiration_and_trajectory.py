@@ -53,9 +53,11 @@ def test_aspiration_plan_keeps_every_rule_and_needs_a_fraction_of_the_stops(case
     mark[tuple(reach.indices[reach.reachable].T)] = True
     target = (ndimage.distance_transform_edt(~mark, sampling=ws.hematoma.spacing) <= 2.0) & ws.hematoma.mask
     m_a, m_v = res["aspiration"].metrics, res["vcpp"].metrics
-    # what the plan sweeps with the tip inside the margin covers the target but for the share it may leave
-    assert m_a["swept_coverage_in_margin"] * ws.hematoma.voxels >= target.sum() - LEAVE_FRACTION * ws.hematoma.voxels - 1
-    assert abs(m_a["swept_coverage_in_margin"] - m_v["swept_coverage_in_margin"]) <= 0.01
+    # what the plan sweeps with suction on covers the target but for the share it may leave and for what
+    # only moves grazing the margin's edge would sweep (suction off there): within 1.5 points of it,
+    # and within 1 point of VCPP's suction-on sweep
+    assert m_a["swept_coverage_in_margin"] * ws.hematoma.voxels >= target.sum() - (LEAVE_FRACTION + 0.015) * ws.hematoma.voxels
+    assert m_a["swept_coverage_in_margin"] >= m_v["swept_coverage_in_margin"] - 0.0125
     assert m_v["waypoints"] / m_a["waypoints"] >= 8
     assert m_v["est_time_min"] / m_a["est_time_min"] >= 4
 
@@ -66,6 +68,15 @@ def _reachable_target(prep, radius):
     mark = np.zeros(ws.hematoma.shape, bool)
     mark[tuple(reach.indices[reach.reachable].T)] = True
     return (ndimage.distance_transform_edt(~mark, sampling=ws.hematoma.spacing) <= radius) & ws.hematoma.mask
+
+
+def _fine(ws, a, b, step=0.25):
+    """An independent sampler of the synchronous move a -> b: the tip at most ``step`` mm apart (RAS)."""
+    from vcpp.robot.entry import transform_points
+
+    rough = ws.robot.fk(ws.robot.interpolate(a, b, np.linspace(0.0, 1.0, 65)))
+    n = 2 + int(np.ceil(np.linalg.norm(np.diff(rough, axis=0), axis=1).sum() / step))
+    return transform_points(ws.robot_to_ras, ws.robot.fk(ws.robot.interpolate(a, b, np.linspace(0.0, 1.0, n))))
 
 
 def _inside_margin(ws, ras):
@@ -103,9 +114,9 @@ def test_a_path_grown_to_the_end_sweeps_every_voxel_the_voxel_plan_sweeps_inside
     assert len(target) == expected.sum()  # the planner's target is this one
     _, in_margin, _ = sweep_split(ws, q, 2.0)
     assert not (expected & ~in_margin).any()
-    # and an eighth of the stops did it (grown to the very last voxel, which the exact rule makes the
-    # tail's stops sweep one or two at a time)
-    assert len(q) < 0.125 * prep.reach.reachable_voxels
+    # and a seventh of the stops did it (grown to the very last voxel, which the exact rule and the
+    # margin's edge make the tail's stops sweep one or two at a time)
+    assert len(q) < 0.15 * prep.reach.reachable_voxels
 
 
 def test_grown_moves_keep_the_tip_inside_the_margin_but_for_relocations(case7_grown):
@@ -134,11 +145,13 @@ def test_move_gains_count_what_a_move_sweeps_once_and_refuse_moves_leaving_the_m
     assert (gains == -1).any() and (gains > 0).any()
     for b, g in zip(ends, gains):
         tips = move_tips(ws, a, b)
-        if not _inside_margin(ws, tips):
-            assert g == -1
-        else:  # a second count: needed voxel centres within 2 mm of a tip sample, by a k-d tree
+        if not _inside_margin(ws, _fine(ws, a, b)):
+            assert g == -1  # a move an independent 0.25 mm sampler sees leave the margin is refused
+        elif g >= 0:  # a second count: needed voxel centres within 2 mm of a tip sample, by a k-d tree
             d, _ = cKDTree(tips).query(ws.hematoma.ijk_to_ras_points(need_ijk))
             assert g == int((d <= 2.0 + 1e-9).sum())
+        # (a move that grazes the margin's edge between two samples may be refused too: the rule is
+        # conservative, never the other way)
 
 
 def test_joining_drops_a_waypoint_on_the_way_and_keeps_a_detour_that_sweeps_alone(case7_grown):
@@ -165,7 +178,7 @@ def test_joining_drops_a_waypoint_on_the_way_and_keeps_a_detour_that_sweeps_alon
 
 
 def test_swept_share_per_waypoint_is_what_the_path_cut_there_sweeps(case7_plans):
-    from vcpp.planning.metrics import swept_by_plan
+    from vcpp.planning.metrics import sweep_split
 
     req, prep, res = case7_plans
     ws = prep.workspace
@@ -174,10 +187,11 @@ def test_swept_share_per_waypoint_is_what_the_path_cut_there_sweeps(case7_plans)
         assert len(swept) == len(q) and np.all(np.diff(swept) >= 0)
         assert swept[-1] == pytest.approx(out.metrics["swept_coverage"], abs=1e-12)
         for k in (0, 1, len(q) // 3, len(q) - 2):  # a second method: the metric's sweep of the path up to k
-            assert swept[k] * ws.hematoma.voxels == pytest.approx(swept_by_plan(ws, q[:k + 1], 2.0).sum(), abs=1e-6)
+            cut = sweep_split(ws, q[:k + 1], 2.0, suction=out.suction[:k + 1])[0]
+            assert swept[k] * ws.hematoma.voxels == pytest.approx(cut.sum(), abs=1e-6)
 
 
-def test_execution_estimate_is_moves_plus_dwell(case7_plans):
+def test_execution_estimate_is_moves_plus_dwell_where_the_planner_stops(case7_plans):
     req, prep, res = case7_plans
     r = prep.workspace.robot
     for name, out in res.items():
@@ -185,7 +199,9 @@ def test_execution_estimate_is_moves_plus_dwell(case7_plans):
         moves = sum(max(abs(b[0] - a[0]) / r.v_beta, abs(b[1] - a[1]) / r.v_beta,
                         abs((b[2] - a[2] + np.pi) % (2 * np.pi) - np.pi) / r.v_alpha) for a, b in zip(q[:-1], q[1:]))
         visits = sum(1 for k, v in zip(out.plan.kind, out.plan.voxel) if k != "via" and v[0] >= 0)
-        assert out.metrics["est_time_s"] == pytest.approx(moves + req.dwell_s * visits, rel=1e-9)
+        dwell = req.dwell_s if name != "aspiration" else 0.0  # a path that sweeps as it moves does not stop
+        assert out.metrics["est_time_s"] == pytest.approx(moves + dwell * visits, rel=1e-9)
+        assert out.metrics["dwell_s"] == dwell
         assert out.metrics["est_time_min"] == pytest.approx(out.metrics["est_time_s"] / 60)
 
 
@@ -236,8 +252,8 @@ def test_chosen_trajectory_residual_matches_a_full_plan_with_it():
     full_residual_in_margin = full.metrics["planned_piece_ml"] * (1 - full.metrics["swept_coverage_in_margin"])
     # the score is what the suction at the reachable voxel centres clears; the plan's path sweeps a
     # little more between them: within 3 % of the hematoma
-    assert best.residual_ml >= full_residual_in_margin - 1e-6
-    assert best.residual_ml - full_residual_in_margin <= 0.03 * full.metrics["planned_piece_ml"]
+    # and suction is off on the moves that graze the margin's edge: within 3 % either way
+    assert abs(best.residual_ml - full_residual_in_margin) <= 0.03 * full.metrics["planned_piece_ml"]
 
 
 def test_cli_trajectory_writes_ranking_markups_picture_and_plans(tmp_path):
@@ -270,3 +286,28 @@ def test_entry_region_points_are_the_candidates(tmp_path):
     got = {tuple(np.round(c.entry_ras, 6)) for c in res.candidates}
     assert got == {tuple(np.round(p, 6)) for p in region}  # the region's points, read back through LPS
     assert all(c.status == "ok" for c in res.candidates)
+
+
+def test_suction_is_off_on_moves_that_leave_the_margin_and_only_suction_on_moves_sweep(case7_plans):
+    """An independent sampler (0.25 mm) of every move: a move with suction on keeps the tip inside the
+    margin-shrunk volume all the way; the swept coverage is what the suction-on moves sweep."""
+    from scipy.spatial import cKDTree
+
+    req, prep, res = case7_plans
+    ws = prep.workspace
+    out = res["aspiration"]
+    q, on = out.plan.q, out.suction
+    assert not on[0] and on.any()
+    assert not on[[k == "via" for k in out.plan.kind]].any()
+    kept = []
+    for j in range(1, len(q)):
+        tips = _fine(ws, q[j - 1], q[j])
+        if on[j]:
+            assert _inside_margin(ws, tips), f"suction on for move {j}, which leaves the margin"
+            kept.append(tips)
+    # the swept share counts the suction-on moves only: a k-d tree over their samples agrees within the
+    # sampling's own difference (0.25 mm here against half a voxel in the metric)
+    d, _ = cKDTree(np.vstack(kept)).query(ws.hematoma.ijk_to_ras_points(ws.hematoma.indices()))
+    share = float((d <= 2.0).mean())
+    assert abs(share - out.metrics["swept_coverage"]) < 0.01
+    assert out.metrics["suction_off_moves"] == int((~on[1:]).sum())

@@ -329,3 +329,26 @@ def test_a_second_navigation_waits_for_the_robot_and_gives_up_saying_why(plan_fi
     finally:
         first.stop()
     assert first.wait(20).outcome == "stopped" and first.report.reconnects == 0
+
+
+def test_a_plan_with_suction_off_moves_says_the_link_does_not_carry_the_flag(tmp_path, controller):
+    from vcpp.outputs.files import write_outputs
+    from vcpp.plan.document import PlannerParams, PlanRequest
+    from vcpp.planning.pipeline import plan_prepared, prepare
+    from vcpp.volume.markups import read_trajectory
+
+    from conftest import PHANTOMS
+
+    e, t = read_trajectory(PHANTOMS / "case7.trajectory.mrk.json")
+    req = PlanRequest(str(PHANTOMS / "case7.seg.nrrd"), tuple(e), tuple(t), params=PlannerParams(planner="aspiration"))
+    res = plan_prepared(req, prepare(req))
+    off = int((~res.suction[1:]).sum())
+    assert off > 0  # its relocations leave the margin
+    plan = write_outputs(res, tmp_path / "p", picture=False)["plan"]
+    rows = (tmp_path / "p" / "waypoints.csv").read_text().splitlines()
+    assert rows[0].endswith(",suction") and sum(r.endswith(",off") for r in rows[2:]) == off
+    ctl = controller("--time-scale", "0")
+    r = subprocess.run([sys.executable, "-m", "vcpp", "execute", str(plan), "--port", str(ctl.port)],
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    assert f"{off} of {len(res.plan) - 1} moves are planned with suction off" in r.stderr

@@ -172,8 +172,9 @@ def test_plan_and_info_report_the_outcome_measures(tmp_path):
     for key in ("removed_ml", "removed_fraction", "residual_ml", "margin_loss_ml", "meets_residual_15ml",
                 "meets_reduction_70pct"):
         assert key in info
-    # info scores the reachable voxels' suction balls; the plan sweeps at least those
-    assert info["removed_ml"] <= m["removed_ml"] + 1e-6
+    # info scores the reachable voxels' suction balls; the plan sweeps about those (a little more between
+    # them, a little less where a move grazing the margin's edge runs with suction off)
+    assert abs(info["removed_ml"] - m["removed_ml"]) <= 0.03 * m["total_ml"]
     assert info["residual_ml"] == pytest.approx(info["total_ml"] - info["removed_ml"])
     assert info["total_ml"] == pytest.approx(m["total_ml"])
 

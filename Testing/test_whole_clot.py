@@ -42,9 +42,8 @@ def two_spheres(tmp_path_factory):
 
 def test_residual_is_the_far_sphere_plus_what_the_near_one_keeps(two_spheres, tmp_path):
     from vcpp.plan.document import PlannerParams, PlanRequest
-    from vcpp.planning.metrics import tip_path
+    from vcpp.planning.metrics import move_samples
     from vcpp.planning.pipeline import plan_prepared, prepare
-    from vcpp.robot.entry import transform_points
 
     path, entry, target, near_ras, far_ras = two_spheres
     req = PlanRequest(str(path), tuple(entry), tuple(target), margin_mm=2.0, params=PlannerParams(planner="aspiration"))
@@ -56,9 +55,11 @@ def test_residual_is_the_far_sphere_plus_what_the_near_one_keeps(two_spheres, tm
     assert m["planned_piece_ml"] == pytest.approx(near_ml)
     assert m["left_out_pieces"] == 1 and m["left_out_ml"] == pytest.approx(far_ml)
     # the near ball's own residual, by a second method: its voxel centres farther than 2 mm from every
-    # sample of the tip path (the metric's samples, half a voxel apart; a k-d tree instead of the grid)
+    # sample of the tip path with suction on (the metric's samples, half a voxel apart; a k-d tree
+    # instead of the grid)
     ws = res.prepared.workspace
-    samples = transform_points(ws.robot_to_ras, tip_path(ws, res.plan.q, VOXEL / 2))
+    pts, _, into = move_samples(ws, res.plan.q, VOXEL / 2)
+    samples = pts[res.suction[into]]
     # (the planning grid's voxels: the labelmap resampled to 1 mm isotropic, its own lattice)
     near_ras = ws.hematoma.ijk_to_ras_points(ws.hematoma.indices())
     assert len(near_ras) / 1000 == pytest.approx(near_ml, rel=0.01)

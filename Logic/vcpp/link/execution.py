@@ -168,6 +168,18 @@ class PlanExecution:
             cov = visits / self.voxels if self.voxels else 0.0
         return Progress(kind, reached=done, total=total, coverage=cov, **kw)
 
+    def suction_note(self) -> str:
+        """What the operator must know of the plan's suction flags: the link carries none of them (plain
+        BRP has no field for it, the streaming extension does not yet), so moves planned with suction
+        off run as they are and the suction is switched at the console."""
+        s = self.doc.suction
+        if s is None or len(s) < 2 or s[1:].all():
+            return ""
+        off = np.nonzero(~s[1:])[0] + 1
+        return (f"{len(off)} of {len(s) - 1} moves are planned with suction off (relocations that leave the margin, "
+                f"sheathed vias; the first into waypoint {off[0]}): the robot link does not carry the suction flag, "
+                "so they run as they are; switch the suction off at the console for them (waypoints.csv lists them)")
+
     def run(self) -> ExecutionReport:
         """Execute synchronously (``start()`` runs this in a thread)."""
         if self.last + 1 >= len(self.q) and len(self.q):  # the journal shows it finished: nothing to send

@@ -18,7 +18,7 @@ from ..plan.document import PlanDocument
 from ..robot.entry import transform_points
 from ..errors import VCPPError
 from ..volume.markups import write_markups
-from ..planning.metrics import swept_by_plan, tip_path
+from ..planning.metrics import sweep_split, tip_path
 from ..planning.pipeline import PlanResult, visited_mask
 from ..robot.kinematics import Robot
 from ..volume.io import SegmentOut, write_segmentation
@@ -40,7 +40,7 @@ def plan_document(result: PlanResult) -> PlanDocument:
             "z_out_mm": _finite(ws.z_out),
         },
         shell_width_mm=p.shell_width_mm, metrics=result.metrics, timing=result.timing, notes=list(p.notes),
-        warnings=list(result.warnings), swept=result.swept_until)
+        warnings=list(result.warnings), swept=result.swept_until, suction=result.suction)
 
 
 def _maybe_list(v):
@@ -54,12 +54,13 @@ def _finite(v: float):
 def waypoints_csv(result: PlanResult) -> str:
     """The waypoints as CSV text: index, kind, q (mm, mm, rad), tip (RAS mm), planning-grid voxel."""
     p = result.plan
-    header = "index,kind,beta1_mm,beta2_mm,alpha_rad,tip_r_mm,tip_a_mm,tip_s_mm,voxel_i,voxel_j,voxel_k\n"
+    header = "index,kind,beta1_mm,beta2_mm,alpha_rad,tip_r_mm,tip_a_mm,tip_s_mm,voxel_i,voxel_j,voxel_k,suction\n"
     visit = p.visit_mask if len(p) else np.zeros(0, bool)
     rows = []
+    suction = result.suction if result.suction is not None else np.ones(len(p), bool)
     for i, (k, q, t, v, vis) in enumerate(zip(p.kind, p.q.tolist(), p.tip_ras.tolist(), p.voxel.tolist(), visit.tolist())):
         vox = "%d,%d,%d" % tuple(v) if (vis and k != "via") else ",,"
-        rows.append("%d,%s,%.6f,%.6f,%.6f,%.4f,%.4f,%.4f,%s\n" % (i, k, *q, *t, vox))
+        rows.append("%d,%s,%.6f,%.6f,%.6f,%.4f,%.4f,%.4f,%s,%s\n" % (i, k, *q, *t, vox, "on" if suction[i] else "off"))
     return header + "".join(rows)
 
 
@@ -69,7 +70,7 @@ def coverage_segments(result: PlanResult) -> list[SegmentOut]:
     ``write_outputs`` writes them on the planning grid (exact voxels) and, resampled, on the
     input labelmap's own grid (``coverage.seg.nrrd``: the same geometry as the input)."""
     ws = result.prepared.workspace
-    swept = swept_by_plan(ws, result.plan.q, result.request.aspiration_radius_mm)
+    swept = sweep_split(ws, result.plan.q, result.request.aspiration_radius_mm, suction=result.suction)[0]
     return [
         SegmentOut("Hematoma", ws.hematoma.mask, (0.85, 0.60, 0.45)),
         SegmentOut("Safety margin volume", ws.tips.mask, (0.95, 0.80, 0.55)),

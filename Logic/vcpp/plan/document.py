@@ -197,7 +197,9 @@ class PlanDocument:
     Waypoint arrays: ``kind`` (n,) of :data:`KINDS`, ``q`` (n, 3), ``tip_ras`` (n, 3),
     ``voxel`` (n, 3) int with ``-1`` rows where no voxel is visited; ``swept`` (n,), optional: the
     share of the hematoma's voxels the tip path has swept (the ``swept_coverage`` rule) once it
-    reaches each waypoint, what an execution reports as its progress.
+    reaches each waypoint, what an execution reports as its progress; ``suction`` (n,) bool,
+    optional: whether suction is on during the move into each waypoint (off for moves that leave the
+    margin, the sheathed vias and the first waypoint; a plan without it reads as suction on throughout).
     """
 
     request: Optional[PlanRequest]  # None for a plan made elsewhere that says only how to move
@@ -218,6 +220,7 @@ class PlanDocument:
     vcpp_version: str = __version__
     source: str = ""  # the file it was read from, for messages
     swept: Optional[np.ndarray] = None  # (n,) share of the hematoma swept up to each waypoint, if known
+    suction: Optional[np.ndarray] = None  # (n,) suction on during the move into each waypoint, if known
 
     def __len__(self) -> int:
         return len(self.kind)
@@ -266,6 +269,8 @@ class PlanDocument:
                 w["voxel"] = vox[i]
             if self.swept is not None:
                 w["swept"] = round(float(self.swept[i]), 6)
+            if self.suction is not None:
+                w["suction"] = bool(self.suction[i])
             out.append(w)
         return out
 
@@ -279,6 +284,7 @@ class PlanDocument:
         head = json.dumps(self.to_dict(), indent=1, allow_nan=False)
         qs, tips, vox, visit = self.q.tolist(), self.tip_ras.tolist(), self.voxel.tolist(), self.visit_mask.tolist()
         swept = None if self.swept is None else [round(float(v), 6) for v in self.swept]
+        suction = None if self.suction is None else [bool(v) for v in self.suction]
         rows = []
         for i, k in enumerate(self.kind):
             q, t = qs[i], tips[i]
@@ -289,6 +295,8 @@ class PlanDocument:
                 row += f', "voxel": [{v[0]}, {v[1]}, {v[2]}]'
             if swept is not None:
                 row += f', "swept": {swept[i]!r}'
+            if suction is not None:
+                row += f', "suction": {"true" if suction[i] else "false"}'
             rows.append(row + "}")
         return head[:-2] + ',\n "waypoints": [\n' + ",\n".join(rows) + "\n ]\n}\n"
 
@@ -336,6 +344,11 @@ class PlanDocument:
                 raise PlanFileError(f"{p}: 'swept' of every waypoint must be a number") from None
             if not np.all(np.isfinite(swept) & (swept >= 0) & (swept <= 1)):
                 raise PlanFileError(f"{p}: 'swept' of every waypoint must be a share between 0 and 1")
+        suction = None  # optional: suction on or off during the move into each waypoint (older plans: on)
+        if wps and all("suction" in w for w in wps):
+            if not all(isinstance(w["suction"], bool) for w in wps):
+                raise PlanFileError(f"{p}: 'suction' of every waypoint must be true or false")
+            suction = np.array([w["suction"] for w in wps], bool)
         try:
             robot = Robot.from_dict(doc["robot"])
             robot_to_ras = np.array(doc["robot_to_ras"], float)
@@ -353,7 +366,7 @@ class PlanDocument:
             entry_axis=dict(doc.get("entry_axis") or {}), shell_width_mm=float(doc.get("shell_width_mm") or 0.0),
             metrics=dict(doc.get("metrics") or {}), timing=dict(doc.get("timing") or {}),
             notes=list(doc.get("notes") or []), warnings=list(doc.get("warnings") or []),
-            vcpp_version=str(doc.get("vcpp_version", "")), source=p, swept=swept)
+            vcpp_version=str(doc.get("vcpp_version", "")), source=p, swept=swept, suction=suction)
 
     def inputs(self, what: str) -> PlanRequest:
         """What the plan was made from, needed for ``what``; a clear error for a plan without inputs."""

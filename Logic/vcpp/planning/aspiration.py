@@ -48,7 +48,7 @@ from scipy import ndimage
 
 from ..plan.document import PlannerParams
 from ..robot.entry import transform_points
-from .metrics import tip_path_points
+from .metrics import moves_keep_margin, tip_path_points
 from .interface import Candidates, Stops
 from .suction import SuctionGrid
 from .wavefront import shell_width_mm
@@ -77,11 +77,9 @@ def move_tips(ws: Workspace, qa: np.ndarray, qb: np.ndarray) -> np.ndarray:
 
 
 def move_inside(ws: Workspace, cover: SuctionGrid, qa: np.ndarray, qb: np.ndarray) -> tuple[bool, np.ndarray]:
-    """Whether every tip sample of the move lies in the grid and in the margin-shrunk volume (the move
-    keeps the tip inside the margin), and the samples (RAS mm)."""
-    path = move_tips(ws, qa, qb)
-    vox = cover.voxels_of(path)
-    return len(vox) == len(path) and bool(ws.tips.mask[tuple(vox.T)].all()), path
+    """Whether the move keeps the tip inside the margin-shrunk volume all the way (the rule of the
+    plan's suction flags, :func:`.metrics.moves_keep_margin`), and its tip samples (RAS mm)."""
+    return bool(moves_keep_margin(ws, qa[None], qb[None])[0]), move_tips(ws, qa, qb)
 
 
 def sample_moves(ws: Workspace, cover: SuctionGrid, qa: np.ndarray, qb: np.ndarray, step: float):
@@ -104,7 +102,8 @@ def sample_moves(ws: Workspace, cover: SuctionGrid, qa: np.ndarray, qb: np.ndarr
 def move_gains(ws: Workspace, cover: SuctionGrid, need: np.ndarray, qa: np.ndarray, qb: np.ndarray) -> np.ndarray:
     """How many voxels marked in ``need`` (padded flat) each move ``qa -> qb[i]`` sweeps, each counted
     once; -1 for a move whose tip leaves the margin-shrunk volume."""
-    _, counts, _, inside, samples = sample_moves(ws, cover, qa, qb, SAMPLE_MM)
+    _, counts, _, _, samples = sample_moves(ws, cover, qa, qb, SAMPLE_MM)
+    inside = moves_keep_margin(ws, np.broadcast_to(qa, qb.shape), qb)  # suction stays on all the way
     owner = np.repeat(np.arange(len(qb)), counts)
     keep = inside[owner]
     own, vox = cover.swept_by(samples[keep], owner[keep])  # each move's swept voxels once (the exact rule)
@@ -192,16 +191,14 @@ def move_covers(ws: Workspace, cover: SuctionGrid, q: np.ndarray, tips: np.ndarr
     will go through vias (they sweep elsewhere)."""
     runs = np.linalg.norm(tips[1:] - tips[:-1], axis=1) <= jump_mm
     runs[runs] = ws.motions_valid(q[:-1][runs], q[1:][runs])
+    keeps = moves_keep_margin(ws, q[:-1], q[1:])
     out = []
     for i in range(len(q) - 1):
         if not runs[i]:
             out.append(np.zeros(0, np.int64))
             continue
-        path = move_tips(ws, q[i], q[i + 1])
-        ijk = cover.nearest(path)
-        ok = np.all((ijk >= 0) & (ijk < cover.shape), axis=1)
-        ok[ok] = ws.tips.mask[tuple(ijk[ok].T)]
-        out.append(cover.swept_by(path[ok]))
+        # a move that leaves the margin runs with suction off: it sweeps nothing
+        out.append(cover.swept_by(move_tips(ws, q[i], q[i + 1])) if keeps[i] else np.zeros(0, np.int64))
     return out
 
 
@@ -260,6 +257,7 @@ class AspirationPlanner:
     """A path grown for the suction radius: each move the one that sweeps the most, relocating in VCPP's shells."""
 
     name = "aspiration"
+    dwells = False  # the path sweeps while it moves: a stop buys nothing
 
     def plan_stops(self, ws: Workspace, cand: Candidates, params: PlannerParams) -> Stops:
         cover = SuctionGrid(ws.hematoma, cand.aspiration_radius_mm)

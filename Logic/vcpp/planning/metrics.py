@@ -154,45 +154,110 @@ def planned_piece_outcome(piece: VoxelGrid, swept: np.ndarray, shrunk_ml: float)
             "shrunk_ml": shrunk_ml, "margin_loss_ml": ml - shrunk_ml}
 
 
-def sweep_split(ws: Workspace, q: np.ndarray, radius_mm: float, clot: VoxelGrid | None = None
-                ) -> tuple[np.ndarray, np.ndarray, float]:
+def move_samples(ws: Workspace, q: np.ndarray, step: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """RAS tip samples of every synchronous move of ``q`` (at most ``step`` mm apart), the waypoint each
+    belongs to and the waypoint each move leads into (see :func:`robot_move_samples`)."""
+    return robot_move_samples(ws.robot, ws.robot_to_ras, q, step)
+
+
+def robot_move_samples(robot, robot_to_ras: np.ndarray, q: np.ndarray, step: float
+                       ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """RAS tip samples of every synchronous move of ``q`` (at most ``step`` mm apart); per sample the
+    waypoint it belongs to in time (a move's samples to the waypoint it moves into, its first sample,
+    the start of the move, to the waypoint it leaves) and the waypoint its move leads into (whose
+    ``suction`` flag says whether it aspirates). One waypoint: one sample, of no move (index 0)."""
+    q = np.atleast_2d(q)
+    n = len(q)
+    if n < 2:
+        z = np.zeros(len(q), np.int64)
+        return transform_points(robot_to_ras, robot.fk(q)), z, z
+    counts = np.maximum(motion_instants(robot, q[:-1], q[1:], step), 2)
+    qs, starts = robot.sample_moves(q[:-1], q[1:], counts)
+    move = np.repeat(np.arange(n - 1), counts)
+    owner = move + (np.arange(len(qs)) != starts[move])
+    return transform_points(robot_to_ras, robot.fk(qs)), owner, move + 1
+
+
+def _inside_margin(ws: Workspace, pts: np.ndarray) -> np.ndarray:
+    """Whether each RAS point's nearest voxel is in the margin-shrunk volume."""
+    return _inside_margin_ijk(ws, ws.tips.ras_to_ijk_points(pts))
+
+
+def _inside_margin_ijk(ws: Workspace, ijk_f: np.ndarray) -> np.ndarray:
+    ijk = np.rint(ijk_f).astype(np.int64)
+    ok = np.all((ijk >= 0) & (ijk < np.array(ws.tips.shape)), axis=1)
+    inside = np.zeros(len(ijk), bool)
+    inside[ok] = ws.tips.mask[tuple(ijk[ok].T)]
+    return inside
+
+
+def moves_keep_margin(ws: Workspace, qa: np.ndarray, qb: np.ndarray) -> np.ndarray:
+    """Per synchronous move ``qa[i] -> qb[i]``: whether the tip stays inside the margin-shrunk volume
+    all the way. Samples a quarter voxel apart, each checked with the cube of half their spacing around
+    it (its eight corners' nearest voxels): every point of the continuous motion lies within that cube of
+    a sample, so no excursion between samples goes unseen, whatever sampler looks at it."""
+    qa, qb = np.atleast_2d(qa), np.atleast_2d(qb)
+    if not len(qa):
+        return np.zeros(0, bool)
+    robot = ws.robot
+    step = ws.hematoma.voxel_size / 4
+    counts = np.maximum(motion_instants(robot, qa, qb, step), 2)
+    qs, starts = robot.sample_moves(qa, qb, counts)
+    ijk = ws.tips.ras_to_ijk_points(transform_points(ws.robot_to_ras, robot.fk(qs)))
+    h = 0.5 * step / ws.tips.voxel_size
+    inside = np.ones(len(ijk), bool)
+    for corner in np.array(np.meshgrid(*[[-h, h]] * 3)).reshape(3, -1).T:
+        inside &= _inside_margin_ijk(ws, ijk + corner)
+    return np.logical_and.reduceat(inside, starts)
+
+
+def suction_of_moves(ws: Workspace, q: np.ndarray, kind: list[str] | None = None) -> np.ndarray:
+    """Per waypoint: whether suction is on during the move into it. On when the move keeps the tip
+    inside the margin-shrunk volume all the way (:func:`moves_keep_margin`) and is no move into a
+    sheathed via; off for the first waypoint (no move into it) and for relocations that leave the
+    margin: a real suction system aspirates only where the plan lets it."""
+    q = np.atleast_2d(q)
+    on = np.zeros(len(q), bool)
+    if len(q) < 2:
+        return on
+    on[1:] = moves_keep_margin(ws, q[:-1], q[1:])
+    if kind is not None:
+        on &= np.array([k != "via" for k in kind], bool)
+    return on
+
+
+def sweep_split(ws: Workspace, q: np.ndarray, radius_mm: float, clot: VoxelGrid | None = None,
+                suction: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, float]:
     """What the tip path of ``q`` sweeps of ``clot`` (default the planned piece ``ws.hematoma``; the
-    same lattice): all of it, the part swept while the tip keeps the safety margin (its nearest voxel
-    in the margin-shrunk volume), and the share of the path's samples (half a voxel apart) where the
-    tip is closer to the wall than the margin."""
+    same lattice) with suction on (``suction``: per waypoint, during the move into it; default on
+    throughout): all of it, the part swept while the tip keeps the safety margin (its nearest voxel in
+    the margin-shrunk volume), and the share of the path's samples (half a voxel apart) where the tip
+    is closer to the wall than the margin."""
     grid = ws.hematoma if clot is None else clot
     if not len(q):
         empty = np.zeros(grid.shape, bool)
         return empty, empty, 0.0
-    pts = transform_points(ws.robot_to_ras, tip_path(ws, q, ws.hematoma.voxel_size / 2))
-    ijk = np.rint(ws.tips.ras_to_ijk_points(pts)).astype(np.int64)
-    ok = np.all((ijk >= 0) & (ijk < np.array(ws.tips.shape)), axis=1)
-    inside = np.zeros(len(pts), bool)
-    inside[ok] = ws.tips.mask[tuple(ijk[ok].T)]
-    return (swept_exact(grid, pts, radius_mm), swept_exact(grid, pts[inside], radius_mm),
+    pts, _, into = move_samples(ws, q, ws.hematoma.voxel_size / 2)
+    inside = _inside_margin(ws, pts)
+    on = np.ones(len(pts), bool) if suction is None else np.asarray(suction, bool)[into]
+    return (swept_exact(grid, pts[on], radius_mm), swept_exact(grid, pts[on & inside], radius_mm),
             float(1.0 - inside.mean()) if len(pts) else 0.0)
 
 
-def swept_until(ws: Workspace, q: np.ndarray, radius_mm: float) -> np.ndarray:
+def swept_until(ws: Workspace, q: np.ndarray, radius_mm: float, suction: np.ndarray | None = None) -> np.ndarray:
     """Per waypoint ``i``: the share of the hematoma's voxels swept by the tip path from the first
-    waypoint to waypoint ``i`` (the same rule as ``swept_coverage``: voxels within ``radius_mm`` of the
-    tip sampled at half a voxel); the last value is the plan's
-    ``swept_coverage``. What an execution's progress reports as it reaches each waypoint."""
+    waypoint to waypoint ``i`` with suction on (the same rule as ``swept_coverage``: voxels within
+    ``radius_mm`` of the tip sampled at half a voxel); the last value is the plan's ``swept_coverage``.
+    What an execution's progress reports as it reaches each waypoint."""
     grid = ws.hematoma
     n = len(q)
     if n == 0 or not grid.voxels:
         return np.zeros(n)
-    q = np.atleast_2d(q)
-    robot = ws.robot
-    if n == 1:
-        samples, owner = robot.fk(q), np.zeros(1, np.int64)
-    else:
-        counts = np.maximum(motion_instants(robot, q[:-1], q[1:], grid.voxel_size / 2), 2)
-        qs, starts = robot.sample_moves(q[:-1], q[1:], counts)
-        samples = robot.fk(qs)
-        move = np.repeat(np.arange(n - 1), counts)
-        owner = move + (np.arange(len(qs)) != starts[move])  # a move's samples count once its end is reached
-    first = swept_exact(grid, transform_points(ws.robot_to_ras, samples), radius_mm, owner, n).ravel()
+    pts, owner, into = move_samples(ws, np.atleast_2d(q), grid.voxel_size / 2)
+    if suction is not None:  # a move sweeps, its start included, once it reaches its end
+        on = np.asarray(suction, bool)[into]
+        pts, owner = pts[on], into[on]
+    first = swept_exact(grid, pts, radius_mm, owner, n).ravel()
     per_waypoint = np.bincount(first[first < n], minlength=n)
     return np.cumsum(per_waypoint) / grid.voxels
 
@@ -204,9 +269,12 @@ def within_radius(grid, tip_ras: np.ndarray, radius_mm: float) -> np.ndarray:
 
 
 def compute_metrics(ws: Workspace, reach: Reachability, plan: Plan, aspiration_radius: float = 2.0,
-                    dwell_s: float = defaults.DWELL_S, clot: VoxelGrid | None = None) -> dict:
+                    dwell_s: float = defaults.DWELL_S, clot: VoxelGrid | None = None,
+                    suction: np.ndarray | None = None) -> dict:
     """All metrics of a plan (see the module docstring). ``clot``: the whole clot, every piece, on the
-    planned piece's lattice (default: the planned piece is all of it). Pure function of its inputs."""
+    planned piece's lattice (default: the planned piece is all of it); ``suction`` per waypoint (the move
+    into it; default on throughout): only suction-on moves sweep. A planner that sweeps as it moves
+    (``plan.dwell_at_visits`` False) has no dwell. Pure function of its inputs."""
     q = plan.q
     robot = ws.robot
     visits = np.nonzero(plan.visit_mask)[0] if len(plan) else []
@@ -216,12 +284,13 @@ def compute_metrics(ws: Workspace, reach: Reachability, plan: Plan, aspiration_r
     if len(q) >= 2:
         dist_q = float(robot.joint_distance(q[:-1], q[1:]).sum())
         cost_sum = float(robot.cost(q[:-1], q[1:], plan.params.weights).sum())
+        dwell_s = dwell_s if plan.dwell_at_visits else 0.0
         est_time = float(robot.move_time(q[:-1], q[1:]).sum()) + dwell_s * len(visits)
     else:
         dist_q = cost_sum = est_time = 0.0
     dist_r3 = tip_path_length(ws, q) if len(q) else 0.0
     clot = ws.hematoma if clot is None else clot
-    swept_clot, in_margin_clot, outside = sweep_split(ws, q, aspiration_radius, clot)
+    swept_clot, in_margin_clot, outside = sweep_split(ws, q, aspiration_radius, clot, suction)
     swept, in_margin_swept = swept_clot & ws.hematoma.mask, in_margin_clot & ws.hematoma.mask
     return {
         "coverage": len(visited_voxels) / n_h if n_h else 0.0,
@@ -239,7 +308,8 @@ def compute_metrics(ws: Workspace, reach: Reachability, plan: Plan, aspiration_r
         "dist_r3": dist_r3,
         "est_time_s": est_time,
         "est_time_min": est_time / 60.0,
-        "dwell_s": float(dwell_s),
+        "dwell_s": float(dwell_s if plan.dwell_at_visits else 0.0),
+        "suction_off_moves": int(len(q) - 1 - np.count_nonzero(suction[1:])) if suction is not None and len(q) > 1 else 0,
         "aspiration_radius_mm": float(aspiration_radius),
         "swept_coverage": float(swept.sum() / n_h) if n_h else 0.0,
         "swept_coverage_in_margin": float(in_margin_swept.sum() / n_h) if n_h else 0.0,

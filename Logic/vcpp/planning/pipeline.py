@@ -19,7 +19,7 @@ from ..robot.entry import EntryFrame
 from ..volume.grid import VoxelGrid
 from ..volume.io import LoadedVolume, load_hematoma
 from ..volume.margin import MarginResult, apply_margin
-from .metrics import compute_metrics, swept_until
+from .metrics import compute_metrics, suction_of_moves, swept_until
 from .planner import Plan, plan
 from .workspace import (
     Obstacle,
@@ -50,6 +50,7 @@ class PlanResult:
     timing: dict
     warnings: list[str]
     swept_until: np.ndarray | None = None  # per waypoint: the share of the hematoma swept up to it
+    suction: np.ndarray | None = None  # per waypoint: suction on during the move into it
 
 
 def load_obstacles(request: PlanRequest) -> list[Obstacle]:
@@ -112,17 +113,18 @@ def plan_prepared(request: PlanRequest, prep: Prepared, params: PlannerParams | 
     t0 = time.perf_counter()
     p = plan(prep.workspace, prep.reach, params, request.aspiration_radius_mm)
     t1 = time.perf_counter()
+    suction = suction_of_moves(prep.workspace, p.q, p.kind)
     metrics = compute_metrics(prep.workspace, prep.reach, p, request.aspiration_radius_mm, request.dwell_s,
-                              clot=prep.loaded.clot)
+                              clot=prep.loaded.clot, suction=suction)
     metrics["margin_mm"] = float(prep.margin.margin_mm)  # what the figures assume, beside them
-    swept = swept_until(prep.workspace, p.q, request.aspiration_radius_mm)
+    swept = swept_until(prep.workspace, p.q, request.aspiration_radius_mm, suction)
     t2 = time.perf_counter()
     timing = dict(prep.timing, tour_s=t1 - t0, metrics_s=t2 - t1)
     metrics["planning_time_s"] = sum(timing.values())
     warnings = list(prep.loaded.warnings) + list(prep.margin.warnings) + list(prep.workspace.axis_warnings)
     p.notes[:0] = list(prep.workspace.axis_notes) + list(prep.workspace.axis_warnings)
     req = request if params is request.params else _with_params(request, params)
-    return PlanResult(req, prep, p, metrics, timing, warnings, swept)
+    return PlanResult(req, prep, p, metrics, timing, warnings, swept, suction)
 
 
 def _with_params(request: PlanRequest, params: PlannerParams) -> PlanRequest:

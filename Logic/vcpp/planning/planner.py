@@ -47,6 +47,9 @@ class Plan:
     shell_width_mm: float = 0.0
     notes: list[str] = field(default_factory=list)
     tour_s: float = 0.0
+    #: the planner stops at each visited voxel (VCPP, layered: a dwell there); False for a planner
+    #: that sweeps as it moves (the aspiration planner: no dwell)
+    dwell_at_visits: bool = True
 
     def __len__(self) -> int:
         return len(self.kind)
@@ -119,6 +122,7 @@ def plan(ws: Workspace, reach: Reachability, params: PlannerParams = PlannerPara
         out.notes.append("the start configuration is not inside the allowed volume: the plan begins by "
                          "sheathing the inner tube; check the first move before executing it")
     out.shell_width_mm = stops.shell_width_mm
+    out.dwell_at_visits = bool(getattr(planner, "dwells", True))
     out.tour_s = time.perf_counter() - t0
     return out
 

@@ -16,7 +16,7 @@ import numpy as np
 from ..robot.entry import transform_points
 from ..errors import VCPPError
 from ..volume.grid import VoxelGrid, sample_masks_onto
-from ..planning.metrics import tip_path_points, within_radius
+from ..planning.metrics import robot_move_samples, tip_path_points, within_radius
 from ..plan.document import PlanDocument
 from ..volume.io import SegmentOut, write_segmentation
 
@@ -29,7 +29,11 @@ def tip_path_ras(plan: PlanDocument, upto: int | None = None, step: float = 0.5)
         if not 0 <= upto < len(q):
             raise VCPPError(f"waypoint {upto} is not in the plan (0..{len(q) - 1})")
         q = q[: upto + 1]
-    return transform_points(plan.robot_to_ras, tip_path_points(plan.robot, q, step))
+    if plan.suction is None:  # an older plan: suction on throughout
+        return transform_points(plan.robot_to_ras, tip_path_points(plan.robot, q, step))
+    # only the moves with suction on aspirate
+    pts, _, into = robot_move_samples(plan.robot, plan.robot_to_ras, q, step)
+    return pts[np.asarray(plan.suction, bool)[: len(q)][into]]
 
 
 def aspirate(hematoma: VoxelGrid, path_ras: np.ndarray, radius_mm: float) -> VoxelGrid:
