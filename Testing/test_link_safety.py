@@ -352,3 +352,27 @@ def test_a_plan_with_suction_off_moves_says_the_link_does_not_carry_the_flag(tmp
                        capture_output=True, text=True, timeout=120)
     assert r.returncode == 0, r.stderr
     assert f"{off} of {len(res.plan) - 1} moves are planned with suction off" in r.stderr
+
+
+def test_the_robot_executes_a_plan_in_its_estimated_time(tmp_path, controller):
+    """The controller moves each waypoint at the actuator limits as the estimate does: the moves it
+    makes add up to the plan's est_time_s (a planner that sweeps as it moves: no dwell). Counted in the
+    robot's own motion time, not on a wall clock (the benchmark measures the wall clock)."""
+    from vcpp.outputs.files import write_outputs
+    from vcpp.plan.document import PlannerParams, PlanRequest
+    from vcpp.planning.pipeline import plan_prepared, prepare
+    from vcpp.volume.markups import read_trajectory
+
+    from conftest import PHANTOMS
+
+    e, t = read_trajectory(PHANTOMS / "case7.trajectory.mrk.json")
+    req = PlanRequest(str(PHANTOMS / "case7.seg.nrrd"), tuple(e), tuple(t), params=PlannerParams(planner="aspiration"))
+    res = plan_prepared(req, prepare(req))
+    plan = write_outputs(res, tmp_path / "p", picture=False)["plan"]
+    ctl = controller("--time-scale", "0")
+    r = subprocess.run([sys.executable, "-m", "vcpp", "execute", str(plan), "--port", str(ctl.port), "--quiet"],
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    moves = [ev["motion_s"] for ev in ctl.events("reached") if ev["index"] >= 1]  # waypoint 0: from home
+    assert len(moves) == len(res.plan) - 1
+    assert sum(moves) == pytest.approx(res.metrics["est_time_s"], rel=1e-9)

@@ -1,12 +1,14 @@
 """The aspiration planner against VCPP and the layered baseline on every shipped case.
 
-    python benchmarks/bench_aspiration.py
+    python benchmarks/bench_aspiration.py [CASE ...]
 
 On the seven phantoms (5 mm margin) and the seven realistic phantoms (2 mm margin), for
 aspiration radii 1.5, 2 and 3 mm: waypoints, estimated execution (minutes: moves at the
-velocity limits plus a 1 s dwell per visited waypoint, the same model for every planner),
-swept coverage (all of it, and the part swept with the tip inside the safety margin), the
-predicted residual, the share of the tip path closer to the wall than the margin (out %),
+velocity limits plus a 1 s dwell per visited waypoint for the planners that stop at every voxel;
+none for the aspiration planner, which sweeps as it moves),
+swept coverage (all of it, and the part swept with the tip inside the safety margin; suction-on
+moves only), the predicted whole-clot residual, the share of the tip path closer to the wall than
+the margin (out %), the estimated time over the fastest possible sweep of what it removes (x bound),
 and the ratios VCPP / aspiration. Planning time of the aspiration planner
 in the last column.
 """
@@ -31,14 +33,17 @@ def main() -> None:
     print(f"machine: {machine()}")
     warm_up()
     head = (f"{'case':<6}{'r mm':>5}{'planner':>11}{'wayp.':>7}{'min':>7}{'swept %':>8}{'in-margin %':>12}"
-            f"{'residual ml':>12}{'out %':>6}{'wp x':>6}{'time x':>7}{'d swept':>8}{'d in-m.':>8}{'plan s':>7}")
+            f"{'residual ml':>12}{'out %':>6}{'x bound':>8}{'wp x':>6}{'time x':>7}{'d swept':>8}{'d in-m.':>8}{'plan s':>7}")
     print(head)
     print("-" * len(head))
     # the phantoms at the default 5 mm margin, the realistic ones at 2 mm (5 mm leaves nothing of
     # the thin shapes), as benchmarks/bench_realistic.py plans them
+    only = sys.argv[1:]  # case names to run (default all)
     cases = [(f"case{c}", ROOT / "Resources" / "Phantoms", {}) for c in range(1, 8)]
     cases += [(f"real{c}", ROOT / "Resources" / "Phantoms" / "realistic", {"margin_mm": 2.0}) for c in range(1, 8)]
     for case, folder, kw in cases:
+        if only and case not in only:
+            continue
         e, t = read_trajectory(folder / f"{case}.trajectory.mrk.json")
         for r in (1.5, 2.0, 3.0):
             req = PlanRequest(str(folder / f"{case}.seg.nrrd"), tuple(e), tuple(t), aspiration_radius_mm=r, **kw)
@@ -58,7 +63,8 @@ def main() -> None:
                              f"{m['_s']:7.2f}")
                 print(f"{case:<6}{r:5.1f}{planner:>11}{m['waypoints']:7d}{m['est_time_min']:7.1f}"
                       f"{100 * m['swept_coverage']:8.1f}{100 * m['swept_coverage_in_margin']:12.1f}"
-                      f"{m['residual_ml']:12.2f}{100 * m['tip_path_outside_margin_fraction']:6.1f}{extra}", flush=True)
+                      f"{m['residual_ml']:12.2f}{100 * m['tip_path_outside_margin_fraction']:6.1f}"
+                      f"{m['time_over_bound'] or float('nan'):8.1f}{extra}", flush=True)
 
 
 if __name__ == "__main__":

@@ -561,7 +561,8 @@ class SimulatedController:
                     continue
                 self.progress[self.plan_id] = i
                 self._save_state()
-                self.log(event="reached", index=i, q=self.q.tolist())
+                # motion_s: the move's duration at the actuator limits (real time, before the time scale)
+                self.log(event="reached", index=i, q=self.q.tolist(), motion_s=float(self.robot.move_time(qa, qb)))
                 self.send(conn, status("MOVE_TO_TARGET", STATUS_OK, i, "REACHED"))
             if not self.queue:
                 return
