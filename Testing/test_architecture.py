@@ -74,7 +74,7 @@ FLOORS = [
     {"volume", "robot"},
     {"plan"},
     {"planning", "link"},
-    {"outputs", "trajectory"},
+    {"outputs", "trajectory", "sim"},
     {"margins", "postop", "study", "trajectory_set"},
     {"workflows"},
     {"cli"},
@@ -105,12 +105,12 @@ def test_no_import_runs_up_or_across_the_floors():
 
 
 def test_executing_a_plan_loads_no_planner_numba_scipy_or_matplotlib():
-    code = ("import sys, vcpp.link.execution, vcpp.link.controller, vcpp.plan.document, vcpp.plan.journal; "
+    code = ("import sys, vcpp.link.execution, vcpp.link.set_execution, vcpp.plan.document, vcpp.plan.journal; "
             "print(sorted(sys.modules))")
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     loaded = set(eval(r.stdout))  # a printed list of names
     for heavy in ("numba", "scipy", "matplotlib", "vtkmodules", "vcpp.planning.planner", "vcpp.planning.tour",
-                  "vcpp.robot.checks", "vcpp.volume.grid"):
+                  "vcpp.robot.checks", "vcpp.volume.grid", "vcpp.sim", "vcpp.sim.controller"):
         assert heavy not in loaded, heavy
 
 

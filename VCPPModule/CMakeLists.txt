@@ -41,7 +41,6 @@ set(VCPP_LOGIC_SCRIPTS
   vcpp/errors.py
   vcpp/jit.py
   vcpp/link/__init__.py
-  vcpp/link/controller.py
   vcpp/link/execution.py
   vcpp/link/igtl.py
   vcpp/link/protocol.py
@@ -77,6 +76,9 @@ set(VCPP_LOGIC_SCRIPTS
   vcpp/robot/checks.py
   vcpp/robot/entry.py
   vcpp/robot/kinematics.py
+  vcpp/sim/__init__.py
+  vcpp/sim/controller.py
+  vcpp/sim/faults.py
   vcpp/study.py
   vcpp/trajectory.py
   vcpp/trajectory_set.py
@@ -85,6 +87,8 @@ set(VCPP_LOGIC_SCRIPTS
   vcpp/volume/io.py
   vcpp/volume/margin.py
   vcpp/volume/markups.py
+  vcpp/volume/mesh.py
+  vcpp/volume/paths.py
   vcpp/volume/phantoms.py
   vcpp/volume/realistic.py
   vcpp/workflows.py

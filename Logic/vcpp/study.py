@@ -20,7 +20,6 @@ import functools
 import io
 import math
 import os
-import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path

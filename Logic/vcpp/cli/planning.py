@@ -194,7 +194,6 @@ def cmd_trajectory(args) -> int:
     from dataclasses import replace
 
     from ..atomic import check_output_folder
-    from ..plan.document import PlannerParams
     from ..progress import ProgressReporter
     from ..robot.kinematics import resolve_robot
     from ..study import parse_tubes

@@ -9,7 +9,7 @@ import numpy as np
 
 from .. import defaults
 from ..errors import VCPPError
-from .options import add_output, add_plan_request, planner_help, planners_arg, request_from_args, triple
+from .options import add_plan_request, planner_help, planners_arg, request_from_args, triple
 
 
 def _transform(args):

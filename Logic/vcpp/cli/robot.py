@@ -144,7 +144,7 @@ def cmd_clear_emergency(args) -> int:
 
 
 def cmd_controller(args) -> int:
-    from ..link.controller import Faults, run_controller
+    from ..sim.controller import Faults, run_controller
     from ..robot.kinematics import resolve_robot
 
     robot = resolve_robot(None if args.radius else args.tube, args.radius)

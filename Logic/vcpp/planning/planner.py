@@ -25,7 +25,7 @@ from .. import defaults
 from ..errors import VCPPError
 from ..plan.document import PlannerParams
 from ..robot.entry import transform_points
-from .interface import Candidates, Stops
+from .interface import Candidates
 from .registry import get_planner
 from .workspace import Reachability, Workspace
 

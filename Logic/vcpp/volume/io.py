@@ -19,9 +19,10 @@ import numpy as np
 from ..atomic import write_with
 from ..errors import VCPPError
 from .grid import LabelImage, VoxelGrid, resample_isotropic, select_component
+from .paths import MESH_SUFFIXES, file_suffix as _suffix, require_file
+from .mesh import mesh_volume_ml, read_mesh, voxelize_mesh, voxelize_mesh_onto  # noqa: F401 (a module per format; the names stay importable here)
 
 LPS_TO_RAS = np.diag([-1.0, -1.0, 1.0, 1.0])
-MESH_SUFFIXES = (".stl", ".ply", ".obj", ".vtk", ".vtp")
 LABELMAP_SUFFIXES = (".seg.nrrd", ".nrrd", ".nhdr", ".nii", ".nii.gz")
 
 
@@ -97,23 +98,6 @@ class LoadedVolume:
         return self.whole if self.whole is not None else self.grid
 
 
-def _suffix(path: Path) -> str:
-    name = path.name.lower()
-    for s in (".seg.nrrd", ".nii.gz") + MESH_SUFFIXES + (".nrrd", ".nhdr", ".nii"):
-        if name.endswith(s):
-            return s
-    return path.suffix.lower()
-
-
-def _require_file(path: str | os.PathLike) -> Path:
-    p = Path(path)
-    if not p.exists():
-        raise VCPPError(f"input file {p} does not exist: check the path")
-    if not p.is_file():
-        raise VCPPError(f"input {p} is not a file")
-    return p
-
-
 # ---------------------------------------------------------------- NRRD -----
 def _nrrd_geometry(header: dict, spatial_axes: list[int], path: Path) -> np.ndarray:
     space = str(header.get("space", "left-posterior-superior")).lower()
@@ -176,7 +160,7 @@ def read_segmentation(path: str | os.PathLike) -> Segmentation:
 
     A plain labelmap gets one segment per label value, named ``Label_<value>``.
     """
-    p = _require_file(path)
+    p = require_file(path)
     data, header = _read_nrrd(p)
     kinds = [str(k).lower() for k in header.get("kinds", ["domain"] * data.ndim)]
     if data.ndim == 4:
@@ -229,7 +213,7 @@ def read_nifti(path: str | os.PathLike) -> LabelImage:
     """A NIfTI labelmap (its affine is RAS already)."""
     import nibabel as nib
 
-    p = _require_file(path)
+    p = require_file(path)
     try:
         img = nib.load(str(p))
         data = np.asanyarray(img.dataobj)
@@ -243,122 +227,6 @@ def read_nifti(path: str | os.PathLike) -> LabelImage:
 
 
 # --------------------------------------------------------------- meshes ----
-def mesh_file_space(path: Path) -> str:
-    """'RAS' or 'LPS' from the comment Slicer writes in the file's first bytes (default LPS)."""
-    head = path.open("rb").read(4096).decode("latin-1", errors="replace").upper()
-    if "SPACE=RAS" in head:
-        return "RAS"
-    return "LPS"
-
-
-def read_mesh(path: str | os.PathLike, space: str = "auto"):
-    """A closed surface as ``(vertices_ras (n,3), faces (m,3))``.
-
-    ``space``: ``"auto"`` (the file's ``SPACE=`` comment, else LPS as Slicer
-    exports), ``"LPS"`` or ``"RAS"``.
-    """
-    import trimesh
-
-    p = _require_file(path)
-    try:
-        loaded = trimesh.load(str(p), force="mesh", process=True) if _suffix(p) not in (".vtk", ".vtp") else None
-    except Exception as exc:
-        raise VCPPError(f"{p} is not a readable surface mesh ({exc})") from None
-    if loaded is None:
-        verts, faces = _read_vtk_mesh(p)
-    else:
-        verts, faces = np.asarray(loaded.vertices, float), np.asarray(loaded.faces, np.int64)
-    if len(faces) == 0:
-        raise VCPPError(f"{p} holds no triangles: give a closed surface mesh")
-    sp = mesh_file_space(p) if space == "auto" else space.upper()
-    if sp not in ("LPS", "RAS"):
-        raise VCPPError(f"mesh space must be auto, LPS or RAS, got {space!r}")
-    if sp == "LPS":
-        verts = verts * np.array([-1.0, -1.0, 1.0])
-    tm = trimesh.Trimesh(verts, faces, process=True)
-    if not tm.is_watertight:
-        raise VCPPError(f"{p} is not a closed surface (it has holes); close it (e.g. Slicer's Surface Toolbox) first")
-    return np.asarray(tm.vertices), np.asarray(tm.faces)
-
-
-def _read_vtk_mesh(p: Path):
-    from vtkmodules.util.numpy_support import vtk_to_numpy
-    from vtkmodules.vtkFiltersCore import vtkTriangleFilter
-    from vtkmodules.vtkIOLegacy import vtkPolyDataReader
-    from vtkmodules.vtkIOXML import vtkXMLPolyDataReader
-
-    reader = vtkXMLPolyDataReader() if _suffix(p) == ".vtp" else vtkPolyDataReader()
-    reader.SetFileName(str(p))
-    tri = vtkTriangleFilter()
-    tri.SetInputConnection(reader.GetOutputPort())
-    tri.Update()
-    poly = tri.GetOutput()
-    if poly is None or poly.GetNumberOfPoints() == 0:
-        raise VCPPError(f"{p} is not a readable VTK polydata surface")
-    verts = vtk_to_numpy(poly.GetPoints().GetData()).astype(float)
-    cells = vtk_to_numpy(poly.GetPolys().GetConnectivityArray()).reshape(-1, 3)
-    return verts, cells.astype(np.int64)
-
-
-def voxelize_mesh(vertices: np.ndarray, faces: np.ndarray, voxel_size: float = 1.0) -> VoxelGrid:
-    """Voxel centres inside a closed surface (RAS), on an RAS-aligned isotropic grid around it."""
-    lo = vertices.min(axis=0)
-    hi = vertices.max(axis=0)
-    n = np.ceil((hi - lo) / voxel_size).astype(int) + 3
-    m = np.eye(4)
-    m[:3, :3] *= voxel_size
-    m[:3, 3] = (lo + hi) / 2 - (n - 1) * voxel_size / 2
-    return VoxelGrid(voxelize_mesh_onto(vertices, faces, m, tuple(n)), m)
-
-
-def voxelize_mesh_onto(vertices: np.ndarray, faces: np.ndarray, ijk_to_ras: np.ndarray,
-                       shape: tuple[int, int, int]) -> np.ndarray:
-    """Boolean mask of the voxel centres of any grid (``ijk_to_ras``, ``shape``) inside a closed surface.
-
-    The surface is taken into the grid's index space, where VTK's polydata-to-stencil
-    scan conversion (what Slicer uses for closed surface -> binary labelmap) works on
-    unit voxels, so any orientation and spacing is handled exactly.
-    """
-    from vtkmodules.util.numpy_support import numpy_to_vtk, numpy_to_vtkIdTypeArray, vtk_to_numpy
-    from vtkmodules.vtkCommonCore import vtkPoints
-    from vtkmodules.vtkCommonDataModel import vtkCellArray, vtkPolyData
-    from vtkmodules.vtkImagingStencil import vtkImageStencilToImage, vtkPolyDataToImageStencil
-
-    inv = np.linalg.inv(np.asarray(ijk_to_ras, float))
-    local = np.asarray(vertices, float) @ inv[:3, :3].T + inv[:3, 3]
-    pts = vtkPoints()
-    pts.SetData(numpy_to_vtk(np.ascontiguousarray(local), deep=True))
-    offsets = np.arange(0, 3 * len(faces) + 1, 3, dtype=np.int64)
-    cells = vtkCellArray()
-    cells.SetData(numpy_to_vtkIdTypeArray(offsets, deep=True),
-                  numpy_to_vtkIdTypeArray(np.ascontiguousarray(faces, dtype=np.int64).ravel(), deep=True))
-    poly = vtkPolyData()
-    poly.SetPoints(pts)
-    poly.SetPolys(cells)
-    n = [int(v) for v in shape]
-    stencil = vtkPolyDataToImageStencil()
-    stencil.SetInputData(poly)
-    stencil.SetOutputOrigin(0.0, 0.0, 0.0)
-    stencil.SetOutputSpacing(1.0, 1.0, 1.0)
-    stencil.SetOutputWholeExtent(0, n[0] - 1, 0, n[1] - 1, 0, n[2] - 1)
-    to_image = vtkImageStencilToImage()
-    to_image.SetInputConnection(stencil.GetOutputPort())
-    to_image.SetInsideValue(1)
-    to_image.SetOutsideValue(0)
-    to_image.SetOutputScalarTypeToUnsignedChar()
-    to_image.Update()
-    arr = vtk_to_numpy(to_image.GetOutput().GetPointData().GetScalars()).reshape(n[2], n[1], n[0])
-    mask = np.transpose(arr, (2, 1, 0)) > 0
-    return mask
-
-
-def mesh_volume_ml(vertices: np.ndarray, faces: np.ndarray) -> float:
-    """Enclosed volume of a closed triangle mesh in ml (divergence theorem)."""
-    tri = vertices[faces]
-    return float(abs(np.einsum("ij,ij->i", tri[:, 0], np.cross(tri[:, 1], tri[:, 2])).sum()) / 6.0 / 1000.0)
-
-
-# --------------------------------------------------------------- loading ---
 def load_hematoma(
     path: str | os.PathLike,
     segment: str | None = None,
@@ -404,7 +272,7 @@ class Structure:
 def read_structure(path: str | os.PathLike, segment: str | None = None, label: int | None = None,
                    mesh_space: str = "auto") -> Structure:
     """Read a hematoma (or any structure) from any supported file, without resampling it."""
-    p = _require_file(path)
+    p = require_file(path)
     suffix = _suffix(p)
     source: dict = {"file": str(p), "format": suffix}
     if suffix in MESH_SUFFIXES:

@@ -25,31 +25,21 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .igtl import NDArrayMessage, QueryMessage, StringMessage, TransformMessage, encode
+from ..link.igtl import NDArrayMessage, QueryMessage, StringMessage, TransformMessage, encode
 from .. import defaults
 from ..errors import VCPPError
 from ..robot.kinematics import Robot, robot_by_name
-from .protocol import (PHASES, STATUS_CONFIG_ERROR, STATUS_HARDWARE_FAILURE, STATUS_NOT_READY, STATUS_OK,
+from ..link.protocol import (PHASES, STATUS_CONFIG_ERROR, STATUS_HARDWARE_FAILURE, STATUS_NOT_READY, STATUS_OK,
                        STREAM_CAPABILITY, Connection, ConnectionLost, ack, index_of, joints_message, joints_of_pose,
                        query_id, robot_frame_tip, status, tip_pose)
 from ..robot.entry import transform_points
+from .faults import Faults
 
 STREAM_PERIOD = 0.05  # s between CURRENT_POSITION / CURRENT_JOINTS while moving
 #: The navigation pings every 0.4 s: this long without a message from it while moving halts the robot.
 WATCHDOG_S = 1.0
 #: Bytes of answers a client may leave unread before it is dropped (sending never blocks).
 OUTBOX_LIMIT = 1_000_000
-
-
-@dataclass
-class Faults:
-    drop_every: int = 0  # close the connection after every N messages received on it
-    stall_after: int = 0  # stop reading and answering after N messages (once) ...
-    stall_seconds: float = 0.0  # ... for this long
-    corrupt_sent: int = 0  # flip a byte in the body of the Nth message sent (1-based, once)
-    refuse_index: int = -1  # refuse the target with this waypoint index
-    startup_error: bool = False  # START_UP answers NOT_READY: the robot's hardware is not there
-    hardware_error_after: float = 0.0  # the actuators fail this many seconds into the first move (once)
 
 
 @dataclass
