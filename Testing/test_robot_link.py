@@ -204,3 +204,18 @@ def test_a_finished_plan_resumed_says_so_and_records_nothing_new(plan_file, cont
     from vcpp.plan.journal import read_journal
 
     assert read_journal(fresh).last_reached == n - 1  # a re-plan from this journal starts at the end
+
+
+def test_a_plan_document_in_memory_runs_as_its_file_does(plan_file, controller, tmp_path):
+    """The Slicer module executes the plan document of the scene, with no temporary file."""
+    from vcpp.plan.document import PlanDocument, load_plan
+
+    doc = load_plan(plan_file)
+    memory = PlanDocument(doc.request, doc.robot, doc.robot_to_ras, list(doc.kind), doc.q.copy(), doc.tip_ras.copy(),
+                          doc.voxel.copy(), doc.grid_ijk_to_ras, doc.grid_shape, metrics=dict(doc.metrics))
+    ctl = controller("--time-scale", "0")
+    report = PlanExecution(memory, port=ctl.port, journal=tmp_path / "j.jsonl").run()
+    assert report.outcome == "done" and report.reached == len(doc)
+    assert_each_once_in_order(ctl, len(doc))
+    start = json.loads((tmp_path / "j.jsonl").read_text().splitlines()[0])
+    assert start["plan_id"] == doc.plan_id and "in memory" in start["plan"]

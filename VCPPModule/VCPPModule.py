@@ -383,14 +383,12 @@ class VCPPModuleLogic(ScriptedLoadableModuleLogic):
         from VCPPModuleLib import mrml
         from vcpp.link.execution import PlanExecution
 
-        doc = mrml.stored_plan(p.plan)
-        folder = os.path.join(slicer.app.temporaryPath, "VCPP")
-        os.makedirs(folder, exist_ok=True)
-        plan_path = doc.write(os.path.join(folder, f"plan-{doc.plan_id}.json"))  # the link reads a file, as the CLI
+        doc = mrml.stored_plan(p.plan)  # the plan document in the scene, executed as it is (no temporary file)
         journal = self.journalPath(p)
+        os.makedirs(os.path.dirname(journal), exist_ok=True)
         if os.path.exists(journal) and not resume:
             os.remove(journal)
-        return PlanExecution(plan_path, p.host, p.port, journal=journal, resume=resume, protocol=p.protocol).start()
+        return PlanExecution(doc, p.host, p.port, journal=journal, resume=resume, protocol=p.protocol).start()
 
     def currentConfiguration(self, p):
         """Where the robot is: the last waypoint the journal of the chosen plan records (its start if none)."""

@@ -82,15 +82,17 @@ class _FinishedBefore(Exception):
 class PlanExecution:
     """Runs one plan on the controller at ``host:port`` (see the module docstring)."""
 
-    def __init__(self, plan_path: str | os.PathLike, host: str = defaults.HOST, port: int = defaults.PORT,
+    def __init__(self, plan: str | os.PathLike | PlanDocument, host: str = defaults.HOST, port: int = defaults.PORT,
                  journal: str | os.PathLike | None = None, resume: bool = False, window: int = defaults.WINDOW,
                  connect_timeout: float = defaults.CONNECT_TIMEOUT_S, silence_s: float = 1.5, keepalive_s: float = 0.4,
                  reconnect_for_s: float = 30.0, callback: Callable[[Progress], None] | None = None,
                  header_version: int = 1, protocol: str = "auto"):
-        self.doc: PlanDocument = load_plan(plan_path)
+        # a plan.json, or a plan document in memory (the Slicer module's, from the scene)
+        self.doc: PlanDocument = plan if isinstance(plan, PlanDocument) else load_plan(plan)
         self.doc.check_limits()  # before the first byte is sent
         self.robot = self.doc.robot
-        self.plan_path = str(plan_path)
+        self.plan_path = (str(self.doc.source) or f"plan {self.doc.plan_id} (in memory)") \
+            if isinstance(plan, PlanDocument) else str(plan)
         self.pid = self.doc.plan_id
         self.q = self.doc.q
         self.tips = self.doc.tip_ras
