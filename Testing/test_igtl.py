@@ -226,3 +226,31 @@ def test_interoperates_with_pyigtl_both_ways():
         conn.close()
     finally:
         server.stop()
+
+
+def test_a_new_message_type_is_one_class_and_one_table_entry(monkeypatch):
+    """A toy type: its class packs and unpacks itself; one entry in the type table and the codec
+    (header, CRC, the stream reader) carries it."""
+    import struct
+    from dataclasses import dataclass
+
+    from vcpp.link import messages
+
+    @dataclass
+    class TemperatureMessage(messages.Message):
+        celsius: float = 0.0
+        TYPE = "TEMP"
+
+        def pack(self) -> bytes:
+            return struct.pack(">d", self.celsius)
+
+        @classmethod
+        def unpack(cls, c, type_name, common):
+            messages._need(c, 8, "TEMP")
+            return cls(celsius=struct.unpack(">d", c[:8])[0], **common)
+
+    monkeypatch.setitem(messages.TYPES, "TEMP", TemperatureMessage)
+    reader = MessageReader()
+    got = list(reader.feed(encode(TemperatureMessage(device_name="PROBE", celsius=37.25))))
+    assert len(got) == 1 and isinstance(got[0], TemperatureMessage)
+    assert got[0].celsius == 37.25 and got[0].device_name == "PROBE"

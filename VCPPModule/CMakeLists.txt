@@ -43,6 +43,7 @@ set(VCPP_LOGIC_SCRIPTS
   vcpp/link/__init__.py
   vcpp/link/execution.py
   vcpp/link/igtl.py
+  vcpp/link/messages.py
   vcpp/link/protocol.py
   vcpp/link/set_execution.py
   vcpp/margins.py
