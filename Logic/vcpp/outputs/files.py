@@ -173,20 +173,21 @@ def write_outputs(result: PlanResult, out_dir: str | os.PathLike, tube_at: list[
         "csv": out / f"{prefix}waypoints.csv",
         "vtp": out / f"{prefix}path.vtp",
     }
-    job = None
+    painter = None
     if picture:  # drawn beside the other files by a child process: the slowest file costs no wait
-        from .render import PictureJob
+        from .render import Painter
 
         files["picture"] = out / f"{prefix}path.png"
-        job = PictureJob(files["picture"], [result])
+        painter = Painter()
+        painter.draw(files["picture"], [result])
     try:
         _write_the_rest(result, files, tube_at, tell, steps)
-        if job is not None:
+        if painter is not None:
             tell(5, steps, "picture")
-            job.wait()
+            painter.wait()
     finally:
-        if job is not None:
-            job.cancel()
+        if painter is not None:
+            painter.cancel()
     tell(steps - 1, steps, "plan.json")
     doc = plan_document(result)
     doc.timing["outputs_s"] = time.perf_counter() - t0

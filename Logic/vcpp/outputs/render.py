@@ -117,56 +117,6 @@ def plot_plans(path: str | os.PathLike, results: list, titles: list[str] | None 
     plt.close(fig)
 
 
-class PictureJob:
-    """A picture drawn by a child process while this one writes the other files (the picture is the
-    slowest file: ~1.5 s of matplotlib for a large plan, on a machine with a core to spare).
-
-    Where processes cannot be forked (not POSIX), the picture is drawn here, at once. ``wait()``
-    returns when the file is written and raises :class:`VCPPError` if the child failed; ``cancel()``
-    stops it (an interrupted command)."""
-
-    def __init__(self, path: str | os.PathLike, results: list, titles: list[str] | None = None):
-        self.pid = None
-        if not hasattr(os, "fork"):  # pragma: no cover - Windows: draw it now
-            plot_plans(path, results, titles)
-            return
-        import signal
-
-        pid = os.fork()
-        if pid == 0:  # the child: draw, write, leave without running the parent's clean-up
-            code = 1
-            try:
-                signal.signal(signal.SIGINT, signal.SIG_DFL)  # Ctrl-C ends the child quietly; the parent reports
-                plot_plans(path, results, titles)
-                code = 0
-            finally:
-                os._exit(code)
-        self.pid = pid
-
-    def wait(self) -> None:
-        if self.pid is None:
-            return
-        _, status = os.waitpid(self.pid, 0)
-        self.pid = None
-        if status != 0:
-            from ..errors import VCPPError
-
-            raise VCPPError("drawing the picture of the plan failed (matplotlib): the other files are written; "
-                            "run again, or report it with the plan.json")
-
-    def cancel(self) -> None:
-        if self.pid is None:
-            return
-        import signal
-
-        try:
-            os.kill(self.pid, signal.SIGKILL)
-            os.waitpid(self.pid, 0)
-        except OSError:  # pragma: no cover - already gone
-            pass
-        self.pid = None
-
-
 class Painter:
     """A child process that loads matplotlib while this one plans, then draws one picture of plans
     (:func:`plot_plans`) while this one writes the other files: on a machine with a second core the

@@ -51,6 +51,15 @@ def _reach_offsets(m3: np.ndarray, radius_mm: float) -> np.ndarray:
 
 
 @njit(cache=True)
+def _dist2(m3, di, dj, dk):  # pragma: no cover - compiled
+    """Squared length (mm^2) of the index offset (di, dj, dk) through the IJK -> RAS matrix ``m3``."""
+    x = m3[0, 0] * di + m3[0, 1] * dj + m3[0, 2] * dk
+    y = m3[1, 0] * di + m3[1, 1] * dj + m3[1, 2] * dk
+    z = m3[2, 0] * di + m3[2, 1] * dj + m3[2, 2] * dk
+    return x * x + y * y + z * z
+
+
+@njit(cache=True)
 def _sweep_kernel(ijk, m3, offsets, r2, mask, shape, owner, first):  # pragma: no cover - compiled
     """For every point (continuous voxel indices ``ijk``) and every offset of its nearest voxel: a voxel
     of ``mask`` whose centre lies within sqrt(r2) mm (through ``m3``, IJK -> RAS) takes the point's
@@ -67,11 +76,7 @@ def _sweep_kernel(ijk, m3, offsets, r2, mask, shape, owner, first):  # pragma: n
             k = bk + offsets[b, 2]
             if i < 0 or j < 0 or k < 0 or i >= shape[0] or j >= shape[1] or k >= shape[2]:
                 continue
-            di, dj, dk = i - fi, j - fj, k - fk
-            x = m3[0, 0] * di + m3[0, 1] * dj + m3[0, 2] * dk
-            y = m3[1, 0] * di + m3[1, 1] * dj + m3[1, 2] * dk
-            z = m3[2, 0] * di + m3[2, 1] * dj + m3[2, 2] * dk
-            if x * x + y * y + z * z <= r2:
+            if _dist2(m3, i - fi, j - fj, k - fk) <= r2:
                 idx = i * s0 + j * s1 + k
                 if mask[idx] and w < first[idx]:
                     first[idx] = w
@@ -96,11 +101,7 @@ def _ball_hits(ijk, m3, offsets, r2, pmask, pshape, pad, owner, stamp, base, out
             pi, pj, pk = i + pad[0], j + pad[1], k + pad[2]
             if pi < 0 or pj < 0 or pk < 0 or pi >= pshape[0] or pj >= pshape[1] or pk >= pshape[2]:
                 continue
-            di, dj, dk = i - fi, j - fj, k - fk
-            x = m3[0, 0] * di + m3[0, 1] * dj + m3[0, 2] * dk
-            y = m3[1, 0] * di + m3[1, 1] * dj + m3[1, 2] * dk
-            z = m3[2, 0] * di + m3[2, 1] * dj + m3[2, 2] * dk
-            if x * x + y * y + z * z <= r2:
+            if _dist2(m3, i - fi, j - fj, k - fk) <= r2:
                 idx = pi * s0 + pj * s1 + pk
                 if pmask[idx] and stamp[idx] != tag:
                     stamp[idx] = tag
