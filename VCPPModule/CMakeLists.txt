@@ -45,6 +45,7 @@ set(VCPP_LOGIC_SCRIPTS
   vcpp/link/igtl.py
   vcpp/link/messages.py
   vcpp/link/protocol.py
+  vcpp/link/sessions.py
   vcpp/link/set_execution.py
   vcpp/margins.py
   vcpp/measures.py
