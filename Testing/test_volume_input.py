@@ -397,3 +397,22 @@ def test_cli_phantom_writes_a_case_of_the_requested_volume(tmp_path):
     e, t = read_trajectory(tmp_path / "p.trajectory.mrk.json")
     assert np.linalg.norm(np.array(info["centroid_ras"]) - t) < 1.0  # the target is the centroid
     assert 30 < np.linalg.norm(e - t) < 120  # a skull entry a tube can span
+
+
+def test_vtk_stays_out_of_the_base_install_and_a_mesh_without_it_says_what_to_do(tmp_path):
+    """Slicer's Python has its own VTK: installing the package there must not bring a second one."""
+    import tomllib
+
+    from pathlib import Path
+
+    meta = tomllib.loads((Path(__file__).resolve().parents[1] / "pyproject.toml").read_text())["project"]
+    assert not any(d.lower().startswith("vtk") for d in meta["dependencies"])
+    assert any(d.startswith("vtk") for d in meta["optional-dependencies"]["mesh"])
+    import trimesh
+
+    mesh = trimesh.creation.icosphere(subdivisions=2, radius=10.0)
+    mesh.export(str(tmp_path / "ball.stl"))
+    code = ("import sys; sys.modules['vtkmodules'] = None\n"  # as a Python without VTK
+            "from vcpp.cli import main; sys.exit(main(['info', sys.argv[1]]))")
+    r = subprocess.run([sys.executable, "-c", code, str(tmp_path / "ball.stl")], capture_output=True, text=True)
+    assert r.returncode == 2 and "pip install 'vcpp[mesh]'" in r.stderr and len(r.stderr.strip().splitlines()) == 1

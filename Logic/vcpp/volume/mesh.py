@@ -51,7 +51,18 @@ def read_mesh(path: str | os.PathLike, space: str = "auto"):
     return np.asarray(tm.vertices), np.asarray(tm.faces)
 
 
+def require_vtk() -> None:
+    """VTK reads .vtk/.vtp files and scan-converts every surface mesh; it is an extra (``vcpp[mesh]``)
+    so that installing the package into 3D Slicer's Python never brings a second VTK beside Slicer's."""
+    try:
+        import vtkmodules  # noqa: F401
+    except ImportError:
+        raise VCPPError("surface meshes need VTK: pip install 'vcpp[mesh]' (inside 3D Slicer it is there already), "
+                        "or give the segmentation as a labelmap (.seg.nrrd, .nrrd, .nii.gz)") from None
+
+
 def _read_vtk_mesh(p: Path):
+    require_vtk()
     from vtkmodules.util.numpy_support import vtk_to_numpy
     from vtkmodules.vtkFiltersCore import vtkTriangleFilter
     from vtkmodules.vtkIOLegacy import vtkPolyDataReader
@@ -89,6 +100,7 @@ def voxelize_mesh_onto(vertices: np.ndarray, faces: np.ndarray, ijk_to_ras: np.n
     scan conversion (what Slicer uses for closed surface -> binary labelmap) works on
     unit voxels, so any orientation and spacing is handled exactly.
     """
+    require_vtk()
     from vtkmodules.util.numpy_support import numpy_to_vtk, numpy_to_vtkIdTypeArray, vtk_to_numpy
     from vtkmodules.vtkCommonCore import vtkPoints
     from vtkmodules.vtkCommonDataModel import vtkCellArray, vtkPolyData
