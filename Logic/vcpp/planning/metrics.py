@@ -79,14 +79,6 @@ def swept_mask(ws: Workspace, tip_ras: np.ndarray, radius_mm: float) -> np.ndarr
     return within_radius(ws.hematoma, tip_ras, radius_mm)
 
 
-def swept_by_plan(ws: Workspace, q: np.ndarray, radius_mm: float) -> np.ndarray:
-    """Hematoma voxels within ``radius_mm`` of the tip path of configurations ``q`` (sampled at half a voxel)."""
-    if not len(q):
-        return np.zeros(ws.hematoma.shape, bool)
-    pts = tip_path(ws, q, ws.hematoma.voxel_size / 2)
-    return swept_mask(ws, transform_points(ws.robot_to_ras, pts), radius_mm)
-
-
 def cleared_ml(grid, tip_ras: np.ndarray, radius_mm: float) -> float:
     """Volume (ml) of ``grid``'s mask within ``radius_mm`` of the RAS points: what suction at those
     tips clears (the score of a trajectory, the predicted removal of ``vcpp info``)."""
