@@ -17,6 +17,10 @@ from vcpp.planning.suction import ball_offsets
 from vcpp.planning.pipeline import plan_prepared, prepare, warm_up
 from vcpp.volume.markups import read_trajectory
 
+#: one worker runs them all: their module fixture plans once
+pytestmark = pytest.mark.xdist_group("case7_plans")
+
+
 
 def request_for(case: int, **kw) -> PlanRequest:
     e, t = read_trajectory(PHANTOMS / f"case{case}.trajectory.mrk.json")

@@ -13,6 +13,10 @@ import pytest
 
 from test_whole_clot import two_spheres  # noqa: F401  (the fixture)
 
+#: one worker runs them all: their module fixture plans once
+pytestmark = pytest.mark.xdist_group("trajectory_set")
+
+
 
 def _traj(entry, target):
     return ["--entry=" + ",".join(map(str, entry)), "--target=" + ",".join(map(str, target))]
