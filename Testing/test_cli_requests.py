@@ -4,6 +4,7 @@ honoured by every one of them (the request it makes carries it) or refused with 
 from __future__ import annotations
 
 import pytest
+from pathlib import Path
 
 from conftest import PHANTOMS
 
@@ -86,3 +87,32 @@ def test_a_structure_to_avoid_that_is_not_there_is_refused_by_every_command(comm
     code = main(commands(tmp_path)[command] + ["--avoid", "NoSuchSegment"])
     err = capsys.readouterr().err.strip().splitlines()
     assert code == 2 and len(err) == 1 and "'NoSuchSegment' not found" in err[0]
+
+
+def test_library_errors_name_parameters_and_the_command_line_names_its_options():
+    """A Slicer user reads the library's messages: they name the parameter in words; the command line
+    shows the same message with its option."""
+    import ast
+    import re
+
+    from vcpp.cli import option_of
+    from vcpp.errors import VCPPError
+    from vcpp.robot.kinematics import resolve_robot
+
+    try:
+        resolve_robot(None, -3)
+    except VCPPError as exc:
+        assert "the tube radius must be a positive number" in str(exc) and "--" not in str(exc)
+        assert exc.text(option_of).startswith("--radius must be a positive number")
+    # no message raised in the library (outside the command line) names an option, but in a command to run
+    root = Path(__file__).resolve().parents[1] / "Logic" / "vcpp"
+    flag = re.compile(r"(?<![\w`'])--[a-z]")
+    for path in root.rglob("*.py"):
+        if "cli" in path.parts:
+            continue
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.Raise) and node.exc is not None:
+                text = " ".join(c.value for c in ast.walk(node.exc) if isinstance(c, ast.Constant) and isinstance(c.value, str))
+                for m in flag.finditer(text):
+                    before = text[:m.start()]
+                    assert "vcpp " in before[-40:], f"{path.name}: a library message names an option: {text[:120]}"

@@ -112,7 +112,7 @@ def test_brain_shift_keeps_the_clot_volume_and_closes_the_cavity():
     assert moved_cav.sum() == pytest.approx(0.6 * cavity.sum(), rel=0.05)  # 40 % of the cavity closes
     # the clot moved inward: its inner radius is now (10^3 - 0.4 * 10^3)^(1/3) = 8.43 mm
     assert r[moved_clot].min() == pytest.approx(8.43, abs=0.8)
-    with pytest.raises(Exception, match="--shift"):
+    with pytest.raises(Exception, match="brain-shift share"):
         brain_shift(g, [clot], cavity, 1.2)
 
 

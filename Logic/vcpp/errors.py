@@ -6,9 +6,40 @@ and what to do about it. The command line turns it into a one-line message and e
 Subclasses exist only where a caller acts on the kind of failure, never to be matched by text.
 """
 
+from __future__ import annotations
+
+import re
+
+#: How a message names a user's parameter (written ``«name»`` in it, the request's field name) when
+#: the library or the Slicer module shows it; the command line shows its option instead (``--name``).
+PARAMETER_WORDS = {
+    "q": "the robot configuration", "shift": "the brain-shift share", "voxel_size": "the voxel size",
+    "segment": "the segment", "label": "the label value", "component": "the piece", "rounds": "the number of rounds",
+    "stop_ml": "the stop volume", "radius": "the tube radius", "tube": "the tube", "weights": "the cost weights",
+    "shells": "the number of shells", "jump_mm": "the jump limit", "margin_mm": "the safety margin",
+    "aspiration_radius_mm": "the aspiration radius", "clearance_mm": "the clearance", "standoff": "the standoff",
+    "dwell_s": "the dwell", "margin_method": "the margin method", "body": "the body volume", "journal": "the journal",
+    "out": "the output folder", "entries": "the number of entry paths", "radii": "the tubes", "planners": "the planners",
+    "scheduler": "the scheduler", "cone_deg": "the cone", "candidates": "the number of candidates",
+    "target": "the target", "tubes": "the tubes", "port": "the port", "tube_at": "the waypoint to draw the tube at",
+    "resume": "resuming", "protocol": "the protocol", "margins": "the margins",
+}
+_NAMED = re.compile(r"«(\w+)»")
+
 
 class VCPPError(Exception):
-    """Bad input or an impossible request; the message tells the user the fix."""
+    """Bad input or an impossible request; the message tells the user the fix.
+
+    A message names a user's parameter as ``«name»`` (the request's field): ``str()`` shows it in words
+    for library and Slicer users (:data:`PARAMETER_WORDS`), the command line as its option
+    (:meth:`text` with its own names), so the library never speaks of command-line flags."""
+
+    def __str__(self) -> str:
+        return self.text(lambda name: PARAMETER_WORDS.get(name, name.replace("_", " ")))
+
+    def text(self, name_of) -> str:
+        """The message with each parameter named by ``name_of(field name)``."""
+        return _NAMED.sub(lambda m: name_of(m.group(1)), super().__str__())
 
 
 class PlanFileError(VCPPError):

@@ -32,10 +32,10 @@ def margin_tradeoff(request: PlanRequest, margins: Sequence[float], hematoma=Non
 
     margins = [float(m) for m in margins]
     if not margins:
-        raise VCPPError("give at least one margin with --margins")
+        raise VCPPError("give at least one margin («margins»)")
     for m in margins:
         if not (np.isfinite(m) and m >= 0):
-            raise VCPPError(f"--margins must be non-negative numbers of mm, got {m}")
+            raise VCPPError(f"«margins» must be non-negative numbers of mm, got {m}")
     lv = hematoma or load_hematoma(request.input, request.segment, request.label, request.voxel_size,
                                    request.component)
     tube = request.robot.name or defaults.TUBE

@@ -158,13 +158,13 @@ def _check_study_file(path: Path, params: dict) -> None:
         try:
             old = json.loads(path.read_text(encoding="utf-8"))
         except ValueError:
-            raise VCPPError(f"{path} is damaged: remove it (and runs.csv) or choose another --out") from None
+            raise VCPPError(f"{path} is damaged: remove it (and runs.csv) or choose another «out»") from None
         if old.get("format") == STUDY_FORMAT and old.get("version") != STUDY_VERSION:
             raise VCPPError(f"{path.parent} holds a study of format version {old.get('version')} (this VCPP writes "
-                            f"{STUDY_VERSION}): choose another --out to run it again")
+                            f"{STUDY_VERSION}): choose another «out» to run it again")
         if old.get("format") != STUDY_FORMAT or old.get("parameters") != params:
             raise VCPPError(f"{path.parent} holds a study with other parameters; resume it with the same ones "
-                            "or choose another --out")
+                            "or choose another «out»")
         return
     from .atomic import write_json
 
@@ -220,15 +220,15 @@ def run_study(cases: list[Path], out: str | os.PathLike, entries: int = 10, tube
     new runs (for tests of the resume)."""
     # refuse bad parameters before the folder exists: a half-made study folder blocks the next run
     if int(entries) < 1:
-        raise VCPPError(f"--entries must be at least 1, got {entries}")
+        raise VCPPError(f"«entries» must be at least 1, got {entries}")
     if not list(tubes):
-        raise VCPPError("name at least one tube with --radii")
+        raise VCPPError("name at least one tube («radii»)")
     if not list(planners):
-        raise VCPPError("name at least one planner with --planners")
+        raise VCPPError("name at least one planner («planners»)")
     if not (np.isfinite(margin_mm) and margin_mm >= 0):
-        raise VCPPError(f"--margin must be a non-negative number of mm, got {margin_mm}")
+        raise VCPPError(f"«margin_mm» must be a non-negative number of mm, got {margin_mm}")
     if not (np.isfinite(voxel_size) and voxel_size > 0):
-        raise VCPPError(f"--voxel-size must be a positive number of mm, got {voxel_size}")
+        raise VCPPError(f"«voxel_size» must be a positive number of mm, got {voxel_size}")
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     runs_csv = out / "runs.csv"
@@ -277,7 +277,7 @@ def _execute(specs: list[RunSpec], workers: int | None, scheduler: str | None):
         try:
             from distributed import Client, as_completed
         except ImportError:
-            raise VCPPError("--scheduler needs Dask's distributed scheduler: pip install 'vcpp[cluster]'") from None
+            raise VCPPError("«scheduler» needs Dask's distributed scheduler: pip install 'vcpp[cluster]'") from None
 
         try:
             client = Client(scheduler, timeout=10)

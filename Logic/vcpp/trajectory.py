@@ -104,9 +104,9 @@ def cone_directions(axis: np.ndarray, cone_deg: float, n: int) -> np.ndarray:
     the first is ``axis`` itself."""
     axis = np.asarray(axis, float) / np.linalg.norm(axis)
     if not (0 <= cone_deg <= 90):
-        raise VCPPError(f"--cone must be between 0 and 90 degrees, got {cone_deg}")
+        raise VCPPError(f"«cone_deg» must be between 0 and 90 degrees, got {cone_deg}")
     if n < 1:
-        raise VCPPError(f"--candidates must be at least 1, got {n}")
+        raise VCPPError(f"«candidates» must be at least 1, got {n}")
     cos_max = np.cos(np.deg2rad(cone_deg))
     k = np.arange(n)
     z = 1 - (1 - cos_max) * (k / max(n - 1, 1)) if n > 1 else np.ones(1)
@@ -185,7 +185,7 @@ def search(request: PlanRequest, target: str | Sequence[float] = "auto", entry_r
                                    request.component)
     tgt = deepest_point(lv.grid) if isinstance(target, str) and target == "auto" else np.asarray(target, float)
     if tgt.shape != (3,) or not np.all(np.isfinite(tgt)):
-        raise VCPPError(f"--target must be R,A,S or 'auto', got {target!r}")
+        raise VCPPError(f"«target» must be R,A,S or 'auto', got {target!r}")
     ref_entry = np.asarray(request.entry_ras, float)
     if np.linalg.norm(ref_entry - tgt) < 1e-6:
         raise VCPPError("the entry point is the target: give an entry point on the skull")
@@ -199,7 +199,7 @@ def search(request: PlanRequest, target: str | Sequence[float] = "auto", entry_r
         entries = tgt - cone_directions(axis, cone_deg, candidates) * dist
     tubes = list(tubes)
     if not tubes:
-        raise VCPPError("name at least one tube with --tubes")
+        raise VCPPError("name at least one tube («tubes»)")
     scored, _ = score_candidates(request, entries, tgt, tubes, hematoma=lv, progress=progress)
     ref_axis = (tgt - ref_entry) / np.linalg.norm(tgt - ref_entry)
     u, v = perpendicular_basis(ref_axis)

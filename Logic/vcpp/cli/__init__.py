@@ -20,6 +20,14 @@ from .options import EXIT_CODES, HelpFormatter
 
 #: The command groups, in the order ``vcpp --help`` lists their commands.
 GROUPS = (planning, postop, batch, robot)
+#: Request fields whose option is not their name with dashes (the library's messages name fields).
+_OPTION_OF = {"margin_mm": "--margin", "aspiration_radius_mm": "--aspiration-radius", "clearance_mm": "--clearance",
+              "jump_mm": "--jump", "dwell_s": "--dwell", "cone_deg": "--cone"}
+
+
+def option_of(field_name: str) -> str:
+    """The command-line option of a request field a library message names."""
+    return _OPTION_OF.get(field_name, "--" + field_name.replace("_", "-"))
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -56,10 +64,10 @@ def main(argv: list[str] | None = None) -> int:
         print("vcpp: interrupted", file=sys.stderr)
         return 130
     except OutputExistsError as exc:
-        print(f"vcpp: error: {exc} (--force replaces it)", file=sys.stderr)
+        print(f"vcpp: error: {exc.text(option_of)} (--force replaces it)", file=sys.stderr)
         return 2
     except VCPPError as exc:
-        print(f"vcpp: error: {exc}", file=sys.stderr)
+        print(f"vcpp: error: {exc.text(option_of)}", file=sys.stderr)
         return 2
     except OSError as exc:  # the file system said no (no permission, disk full)
         where = f" ({exc.filename})" if getattr(exc, "filename", None) else ""

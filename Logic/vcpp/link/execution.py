@@ -115,7 +115,7 @@ class PlanExecution(BRPSession, StreamSession):
         if self.journal and resume:
             self.last = self.journal.last_reached(self.pid)
         elif self.journal and self.journal.path.exists() and self.journal.path.stat().st_size:
-            raise VCPPError(f"journal {self.journal.path} exists: pass --resume to continue it, or choose a new file")
+            raise VCPPError(f"journal {self.journal.path} exists: resume it («resume») to continue, or choose a new file")
         self._stop = threading.Event()
         self._done = threading.Event()  # set when run() has ended (waiting on it survives Ctrl-C, join does not)
         self._emergency = False
@@ -409,7 +409,7 @@ class PlanExecution(BRPSession, StreamSession):
             self.mode = "stream"
         elif self.protocol == "stream":
             raise VCPPError(f"the controller at {self.host}:{self.port} does not announce the streaming extension "
-                            f"({STREAM_CAPABILITY}); use --protocol brp (or auto) for a plain BRP robot")
+                            f"({STREAM_CAPABILITY}); choose the protocol brp (or auto) for a plain BRP robot («protocol»)")
         else:
             self.mode = "brp"
         self._emit(self._progress("phase", message=f"protocol: {'streaming extension' if self.mode == 'stream' else 'plain BRP'}"))

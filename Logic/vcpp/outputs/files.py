@@ -224,7 +224,7 @@ def _write_the_rest(result: PlanResult, files: dict[str, Path], tube_at: list[in
         names.append("tip path")
         for i in (tube_at if tube_at is not None else [0, len(p) - 1]):
             if not -len(p) <= i < len(p):
-                raise VCPPError(f"--tube-at {i}: the plan has waypoints 0..{len(p) - 1}")
+                raise VCPPError(f"«tube_at» {i}: the plan has waypoints 0..{len(p) - 1}")
             lines.append(tube_polydata_points(ws.robot, ws.robot_to_ras, p.q[i]))
             names.append(f"tube at waypoint {i % len(p)}")
     write_vtp(files["vtp"], lines, names)

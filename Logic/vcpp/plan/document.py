@@ -70,11 +70,11 @@ class PlannerParams:
             raise VCPPError(f"the planner must be named, got {self.planner!r}")
         w = np.asarray(self.weights, float)
         if w.shape != (3,) or np.any(w < 0) or not np.all(np.isfinite(w)) or w.sum() <= 0:
-            raise VCPPError(f"--weights must be three non-negative numbers, not all zero, got {self.weights}")
+            raise VCPPError(f"«weights» must be three non-negative numbers, not all zero, got {self.weights}")
         if int(self.shells) < 1:
-            raise VCPPError(f"--shells must be at least 1, got {self.shells}")
+            raise VCPPError(f"«shells» must be at least 1, got {self.shells}")
         if not (np.isfinite(self.jump_mm) and self.jump_mm > 0):
-            raise VCPPError(f"--jump must be a positive number of mm, got {self.jump_mm}")
+            raise VCPPError(f"«jump_mm» must be a positive number of mm, got {self.jump_mm}")
         object.__setattr__(self, "weights", tuple(float(x) for x in w))
         for name in ("start_ras", "final_ras", "start_q"):
             object.__setattr__(self, name, _vec3(getattr(self, name), name))
@@ -128,21 +128,21 @@ class PlanRequest:
     def __post_init__(self) -> None:
         self.entry_ras = _vec3(self.entry_ras, "the entry point")  # type: ignore[assignment]
         self.target_ras = _vec3(self.target_ras, "the target point")  # type: ignore[assignment]
-        checks = {"--voxel-size": (self.voxel_size, False), "--margin": (self.margin_mm, True),
-                  "--aspiration-radius": (self.aspiration_radius_mm, True), "--clearance": (self.clearance_mm, True),
-                  "--standoff": (self.standoff, True), "--dwell": (self.dwell_s, True)}
+        checks = {"«voxel_size»": (self.voxel_size, False), "«margin_mm»": (self.margin_mm, True),
+                  "«aspiration_radius_mm»": (self.aspiration_radius_mm, True), "«clearance_mm»": (self.clearance_mm, True),
+                  "«standoff»": (self.standoff, True), "«dwell_s»": (self.dwell_s, True)}
         for option, (v, zero_ok) in checks.items():
             try:
                 v = float(v)
             except (TypeError, ValueError):
-                raise VCPPError(f"{option} must be a number of {'s' if option == '--dwell' else 'mm'}, got {v!r}") from None
+                raise VCPPError(f"{option} must be a number of {'s' if option == '«dwell_s»' else 'mm'}, got {v!r}") from None
             if not np.isfinite(v) or v < 0 or (v == 0 and not zero_ok):
-                unit = "s" if option == "--dwell" else "mm"
+                unit = "s" if option == "«dwell_s»" else "mm"
                 raise VCPPError(f"{option} must be a {'non-negative' if zero_ok else 'positive'} number of {unit}, got {v}")
         if self.margin_method not in ("distance", "centroid"):
-            raise VCPPError(f"--margin-method must be 'distance' or 'centroid', got {self.margin_method!r}")
+            raise VCPPError(f"«margin_method» must be 'distance' or 'centroid', got {self.margin_method!r}")
         if self.body not in ("hematoma", "shrunk"):
-            raise VCPPError(f"--body must be 'hematoma' or 'shrunk', got {self.body!r}")
+            raise VCPPError(f"«body» must be 'hematoma' or 'shrunk', got {self.body!r}")
 
     def with_params(self, **changes: Any) -> "PlanRequest":
         """A copy with some planner parameters changed."""

@@ -68,7 +68,7 @@ def read_journal(path: str | os.PathLike, plan_id: Optional[str] = None) -> Jour
         kind = ev.get("event")
         if kind == "start":
             if plan_id is not None and ev.get("plan_id") not in (None, plan_id):
-                raise JournalError(f"journal {p} belongs to another plan: give a new --journal or the right plan")
+                raise JournalError(f"journal {p} belongs to another plan: give a new «journal» or the right plan")
             if rec.plan_id is None:
                 rec.plan_id, rec.started_t = ev.get("plan_id"), ev.get("t")
         elif kind == "reached":

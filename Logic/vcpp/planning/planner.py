@@ -73,7 +73,7 @@ def candidates(ws: Workspace, reach: Reachability, params: PlannerParams,
     final = None if params.final_ras is None else nearest(tips, np.asarray(params.final_ras, float))
     start_q = None if params.start_q is None else np.asarray(params.start_q, float)
     if start_q is not None and not ws.robot.within_limits(start_q):
-        raise VCPPError("the start configuration is outside the robot's joint limits: check --q or the journal")
+        raise VCPPError("the start configuration is outside the robot's joint limits: check «q» or the journal")
     start = None
     if start_q is None:
         point = np.asarray(params.start_ras, float) if params.start_ras is not None else ws.hematoma.centroid_ras()

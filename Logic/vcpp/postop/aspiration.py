@@ -94,7 +94,7 @@ def brain_shift(grid: VoxelGrid, masks: list[np.ndarray], cavity: np.ndarray, fr
     Each mask (on ``grid``) is moved by it, sampled backward exactly: the voxel centre ``y``
     takes the (trilinearly interpolated) value at ``c + (y - c) (|y - c|^3 + k)^(1/3) / |y - c|``."""
     if not (np.isfinite(fraction) and 0 <= fraction < 1):
-        raise VCPPError(f"--shift must be in [0, 1), got {fraction}")
+        raise VCPPError(f"«shift» must be in [0, 1), got {fraction}")
     if fraction == 0 or not cavity.any():
         return [m.copy() for m in masks]
     pts = grid.ijk_to_ras_points(np.argwhere(cavity))

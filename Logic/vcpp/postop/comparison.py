@@ -157,7 +157,7 @@ def _plan_grid_check(plan: PlanDocument, grid: VoxelGrid) -> None:
     if plan.grid_shape is not None and (tuple(plan.grid_shape) != grid.shape
                                         or not np.allclose(plan.grid_ijk_to_ras, grid.ijk_to_ras, atol=1e-6)):
         raise VCPPError("the plan was made on another grid than this pre-op segmentation gives: "
-                        "give the plan's own input (and its --voxel-size / --segment)")
+                        "give the plan's own input (and its «voxel_size» and «segment»)")
 
 
 def compare(pre: str | os.PathLike | LoadedVolume, post: str | os.PathLike | Structure,

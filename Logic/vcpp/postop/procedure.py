@@ -127,9 +127,9 @@ def run_procedure(request: PlanRequest, out_dir: str | os.PathLike, rounds: int 
     from .replan import current_q_from_journal, replan
 
     if rounds < 1:
-        raise VCPPError(f"--rounds must be at least 1, got {rounds}")
+        raise VCPPError(f"«rounds» must be at least 1, got {rounds}")
     if not (np.isfinite(stop_ml) and stop_ml >= 0):
-        raise VCPPError(f"--stop-ml must be a non-negative volume in ml, got {stop_ml}")
+        raise VCPPError(f"«stop_ml» must be a non-negative volume in ml, got {stop_ml}")
     say = progress or (lambda s: None)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)

@@ -128,7 +128,7 @@ def replan(plan: PlanDocument, post: str | os.PathLike | Structure, current_q: n
     if q0.shape != (3,) or not np.all(np.isfinite(q0)):
         raise VCPPError(f"the current configuration must be three numbers beta1,beta2,alpha; got {current_q}")
     if not robot.within_limits(q0):
-        raise VCPPError("the current configuration is outside the robot's joint limits: check --q or the journal")
+        raise VCPPError("the current configuration is outside the robot's joint limits: check «q» or the journal")
     residual, original = residual_on_plan_lattice(plan, post, segment, label, post_to_pre_ras)
     body_grid = None
     notes = []

@@ -277,7 +277,7 @@ SIMULATION_SET = ("r17", "r19", "r21", "r23")
 def robot_by_name(name: str, **overrides) -> Robot:
     """A robot of the named tube (``paper-physical``, ``r17``, ``r19``, ``r21``, ``r23``)."""
     if name not in TUBES:
-        raise VCPPError(f"unknown tube '{name}': choose one of {', '.join(TUBES)} or give --radius MM")
+        raise VCPPError(f"unknown tube '{name}': choose one of {', '.join(TUBES)} or give «radius» in mm")
     return Robot(name=name, **{**TUBES[name], **overrides})
 
 
@@ -291,14 +291,14 @@ def resolve_robot(tube: str | None = None, radius: float | None = None) -> Robot
 
     ``tube`` may also be a radius written as ``r<mm>`` (``r18.5``), as studies name tubes."""
     if radius is not None and tube:
-        raise VCPPError("give either --radius or --tube, not both")
+        raise VCPPError("give either «radius» or «tube», not both")
     if radius is not None:
         try:
             r = float(radius)
         except (TypeError, ValueError):
-            raise VCPPError(f"--radius must be a number of mm, got {radius!r}") from None
+            raise VCPPError(f"«radius» must be a number of mm, got {radius!r}") from None
         if not (np.isfinite(r) and r > 0):
-            raise VCPPError(f"--radius must be a positive number of mm, got {radius}")
+            raise VCPPError(f"«radius» must be a positive number of mm, got {radius}")
         return robot_with_radius(r)
     name = tube or DEFAULT_TUBE
     if name in TUBES:

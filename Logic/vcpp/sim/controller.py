@@ -66,7 +66,7 @@ class SimulatedController:
         except OSError as exc:
             self.server.close()
             raise VCPPError(f"cannot listen on {host}:{port} ({exc.strerror or exc}): another program (a controller "
-                            "already running?) uses that port; stop it or give another --port") from None
+                            "already running?) uses that port; stop it or give another «port»") from None
         self.log_file = open(log_path, "a", encoding="utf-8") if log_path else None
         self.server.listen(4)
         self.port = self.server.getsockname()[1]

@@ -195,7 +195,7 @@ def resample_isotropic(image: LabelImage, labels: np.ndarray | list[int] | int, 
     source = np.isin(image.data, np.atleast_1d(labels))
     idx = np.argwhere(source)
     if len(idx) == 0:
-        raise VCPPError(f"label value(s) {list(np.atleast_1d(labels))} are not present in the image: check --label")
+        raise VCPPError(f"label value(s) {list(np.atleast_1d(labels))} are not present in the image: check «label»")
     lo, hi = idx.min(axis=0), idx.max(axis=0)
     spacing = image.spacing
     directions = image.ijk_to_ras[:3, :3] / spacing
@@ -361,7 +361,7 @@ def select_component(grid: VoxelGrid, component: str | int = "largest") -> tuple
     others = [(k, v) for k, v in enumerate(vols) if k != rank - 1]
     warnings.append(
         f"the mask has {len(pieces)} disconnected pieces; keeping #{rank} ({vols[rank - 1]:.2f} ml), "
-        f"leaving out {describe_pieces(others)} (choose with --component N or --component all)"
+        f"leaving out {describe_pieces(others)} (choose a piece number or all with «component»)"
     )
     return grid.with_mask(pieces[rank - 1]), warnings
 

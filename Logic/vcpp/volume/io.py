@@ -59,13 +59,13 @@ class Segmentation:
             if len(hits) == 1:
                 return hits[0]
             if len(hits) > 1:
-                raise VCPPError(f"label {label} is used by several layers ({listing}): choose with --segment NAME")
+                raise VCPPError(f"label {label} is used by several layers ({listing}): choose one by name («segment»)")
             raise VCPPError(f"no segment has label {label}; the file has: {listing}")
         if len(self.segments) == 1:
             return self.segments[0]
         if not self.segments:
             raise VCPPError("the labelmap is empty: no voxel is labelled (all zero); segment the hematoma first")
-        raise VCPPError(f"the file holds {len(self.segments)} segments, choose one with --segment NAME: {listing}")
+        raise VCPPError(f"the file holds {len(self.segments)} segments, choose one by name («segment»): {listing}")
 
     def mask(self, info: SegmentInfo) -> np.ndarray:
         """Boolean ``[i, j, k]`` mask of one segment, limited to its declared extent."""
@@ -251,7 +251,7 @@ def load_hematoma(
     else:
         grid = resample_isotropic(st.data, 1, voxel_size)
     if grid.voxels == 0:
-        raise VCPPError(f"{path}: the structure is smaller than one {voxel_size} mm voxel; use a smaller --voxel-size")
+        raise VCPPError(f"{path}: the structure is smaller than one {voxel_size} mm voxel; use a smaller «voxel_size»")
     whole = grid
     grid, warnings = select_component(grid, component)
     geometry = (st.data.ijk_to_ras, tuple(st.data.data.shape)) if st.kind == "labelmap" else None
@@ -289,7 +289,7 @@ def read_structure(path: str | os.PathLike, segment: str | None = None, label: i
         values = [int(v) for v in np.unique(image.data) if v != 0]
         if label is None:
             if len(values) != 1:
-                raise VCPPError(f"{p} holds labels {values or 'none'}: choose the structure with --label N")
+                raise VCPPError(f"{p} holds labels {values or 'none'}: choose the structure by its label value («label»)")
             label = values[0]
         elif label not in values:
             raise VCPPError(f"label {label} is not in {p}; it holds labels {values or 'none'}")

@@ -89,7 +89,7 @@ def apply_margin(grid: VoxelGrid, margin_mm: float = defaults.MARGIN_MM,
         thickness = 2 * float(inside_distance_mm(grid).max())
         raise NothingLeftError(
             f"a {margin_mm:g} mm margin leaves nothing of the {grid.volume_ml:.2f} ml hematoma "
-            f"(it is at most about {thickness:.1f} mm thick): use a smaller --margin"
+            f"(it is at most about {thickness:.1f} mm thick): use a smaller «margin_mm»"
         )
     vols = out.component_volumes_ml()
     warnings = []
