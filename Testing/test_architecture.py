@@ -213,3 +213,8 @@ def test_journal_reader_survives_a_torn_line_and_refuses_another_plan(tmp_path):
     assert rec.reached == [0, 1] and rec.last_reached == 1 and rec.duration_min == pytest.approx(1.0)
     with pytest.raises(JournalError, match="another plan"):
         read_journal(j.path, "other")
+
+
+def test_no_module_of_the_package_is_over_500_lines():
+    long = {str(p.relative_to(PKG)): n for p in PKG.rglob("*.py") if (n := len(p.read_text().splitlines())) > 500}
+    assert not long, f"split by idea: {long}"

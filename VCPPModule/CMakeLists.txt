@@ -79,6 +79,7 @@ set(VCPP_LOGIC_SCRIPTS
   vcpp/robot/entry.py
   vcpp/robot/kinematics.py
   vcpp/sim/__init__.py
+  vcpp/sim/actuators.py
   vcpp/sim/controller.py
   vcpp/sim/faults.py
   vcpp/study.py

@@ -16,7 +16,6 @@ index, fail START_UP (hardware not present), lose the actuators S seconds into a
 from __future__ import annotations
 
 import json
-import os
 import select
 import socket
 import threading
@@ -31,8 +30,8 @@ from ..errors import VCPPError
 from ..robot.kinematics import Robot, robot_by_name
 from ..link.protocol import (PHASES, STATUS_CONFIG_ERROR, STATUS_HARDWARE_FAILURE, STATUS_NOT_READY, STATUS_OK,
                        STREAM_CAPABILITY, Connection, ConnectionLost, ack, index_of, joints_message, joints_of_pose,
-                       query_id, robot_frame_tip, status, tip_pose)
-from ..robot.entry import transform_points
+                       query_id, robot_frame_tip, status)
+from .actuators import Actuators
 from .faults import Faults
 
 STREAM_PERIOD = 0.05  # s between CURRENT_POSITION / CURRENT_JOINTS while moving
@@ -50,7 +49,7 @@ class Session:
     stream: bool = False  # sent a PLAN_ID: joint targets are streamed in MOVE_TO_TARGET
 
 
-class SimulatedController:
+class SimulatedController(Actuators):
     """The robot's controller process (see the module docstring)."""
 
     def __init__(self, host: str = defaults.HOST, port: int = defaults.PORT, robot: Robot | None = None,
@@ -235,23 +234,6 @@ class SimulatedController:
             data = bytes(data)
             self._corrupted = True
         conn.send_raw(data)
-
-    def tip_of(self, q: np.ndarray) -> np.ndarray:
-        """The tip of joints ``q`` in RAS, through the registration (mm)."""
-        return transform_points(self.registration, self.robot.fk(q))
-
-    def pose_of(self, q: np.ndarray) -> np.ndarray:
-        """The tip pose in RAS of joints ``q`` (see :func:`vcpp.link.protocol.tip_pose`)."""
-        return tip_pose(self.tip_of(q), float(q[2]), self.registration)
-
-    def stream(self, conn: Connection) -> None:
-        self.send(conn, TransformMessage(device_name="CURRENT_POSITION", matrix=self.pose_of(self.q)))
-        if self.session.stream:  # a plain BRP navigation reads only transforms while the robot moves
-            self.send(conn, joints_message(self.q))
-
-    def _hardware_fault_due(self) -> bool:
-        f = self.faults.hardware_error_after
-        return bool(f) and not self._hardware_failed and time.monotonic() - self.motion[3] >= f  # type: ignore[index]
 
     # ------------------------------------------------------------ handling --
     def handle(self, conn: Connection, msg) -> None:
@@ -489,76 +471,6 @@ class SimulatedController:
         self.queue.append((i, q))
         self.send(conn, status("TARGET", STATUS_OK, i, "ACCEPTED"))
         self.advance(conn)
-
-    # -------------------------------------------------------------- motion --
-    def halt(self) -> None:
-        if self.motion is not None:
-            self.q = self._position_now()
-            self._save_state()
-        self.motion = None
-        self.queue.clear()
-
-    def _save_state(self) -> None:
-        if not self.state_path:
-            return
-        from ..atomic import atomic_path
-
-        text = json.dumps({"format": "vcpp-controller-state", "version": 1, "q": self.q.tolist(),
-                           "progress": self.progress})
-        with atomic_path(self.state_path) as tmp:
-            with open(tmp, "w", encoding="utf-8") as f:
-                f.write(text)
-                f.flush()
-                os.fsync(f.fileno())
-
-    def _load_state(self) -> None:
-        try:
-            st = json.loads(open(self.state_path, encoding="utf-8").read())
-        except FileNotFoundError:
-            return
-        except (OSError, ValueError) as exc:
-            raise VCPPError(f"the controller state {self.state_path} cannot be read ({exc}): move it away to start "
-                            "afresh") from None
-        if st.get("format") != "vcpp-controller-state" or st.get("version") != 1:
-            raise VCPPError(f"{self.state_path} is not a controller state of this version")
-        self.q = np.asarray(st["q"], float)
-        self.progress = {str(k): int(v) for k, v in st.get("progress", {}).items()}
-
-    def _motion_left(self) -> float:
-        _, _, _, t0, dur = self.motion  # type: ignore[misc]
-        return max(0.0, t0 + dur - time.monotonic())
-
-    def _position_now(self) -> np.ndarray:
-        i, qa, qb, t0, dur = self.motion  # type: ignore[misc]
-        f = 1.0 if dur <= 0 else min(1.0, (time.monotonic() - t0) / dur)
-        return self.robot.interpolate(qa, qb, np.array([f]))[0]
-
-    def advance(self, conn: Connection) -> None:
-        """Move on: finish the current motion if its time is up and start the next queued one."""
-        while True:
-            if self.motion is not None:
-                i, qa, qb, t0, dur = self.motion
-                if time.monotonic() - t0 < dur:
-                    self.q = self._position_now()
-                    return
-                self.q = qb.copy()
-                self.motion = None
-                if i < 0:  # the BRP target: arrival, then where the robot is
-                    self._save_state()
-                    self.log(event="reached", index=i, q=self.q.tolist())
-                    self.send(conn, status("MOVE_TO_TARGET", STATUS_OK, 0, "", "target reached"))
-                    self.send(conn, TransformMessage(device_name="CURRENT_POSITION", matrix=self.pose_of(self.q)))
-                    continue
-                self.progress[self.plan_id] = i
-                self._save_state()
-                # motion_s: the move's duration at the actuator limits (real time, before the time scale)
-                self.log(event="reached", index=i, q=self.q.tolist(), motion_s=float(self.robot.move_time(qa, qb)))
-                self.send(conn, status("MOVE_TO_TARGET", STATUS_OK, i, "REACHED"))
-            if not self.queue:
-                return
-            i, q = self.queue.pop(0)
-            dur = self.time_scale * float(self.robot.move_time(self.q, q))
-            self.motion = (i, self.q.copy(), q, time.monotonic(), dur)
 
 
 def _peer_closed(sock: socket.socket) -> bool:
