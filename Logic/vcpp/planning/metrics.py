@@ -33,6 +33,7 @@ import numpy as np
 from scipy import ndimage
 
 from .. import defaults
+from ..jit import njit
 from ..robot.entry import transform_points
 from ..volume.grid import SPECK_ML, VoxelGrid
 from .planner import Plan
@@ -196,11 +197,31 @@ def moves_keep_margin(ws: Workspace, qa: np.ndarray, qb: np.ndarray) -> np.ndarr
     counts = np.maximum(motion_instants(robot, qa, qb, step), 2)
     qs, starts = robot.sample_moves(qa, qb, counts)
     ijk = ws.tips.ras_to_ijk_points(transform_points(ws.robot_to_ras, robot.fk(qs)))
-    h = 0.5 * step / ws.tips.voxel_size
-    inside = np.ones(len(ijk), bool)
-    for corner in np.array(np.meshgrid(*[[-h, h]] * 3)).reshape(3, -1).T:
-        inside &= _inside_margin_ijk(ws, ijk + corner)
+    inside = _cube_inside(np.ascontiguousarray(ijk), 0.5 * step / ws.tips.voxel_size, ws.tips.mask)
     return np.logical_and.reduceat(inside, starts)
+
+
+@njit(cache=True)
+def _cube_inside(ijk, h, mask):  # pragma: no cover - compiled
+    """Per point (continuous voxel indices): whether the nearest voxel of each corner of the cube of
+    half-width ``h`` around it lies in ``mask``."""
+    n0, n1, n2 = mask.shape
+    out = np.ones(ijk.shape[0], np.bool_)
+    for a in range(ijk.shape[0]):
+        for dx in (-h, h):
+            i = int(np.rint(ijk[a, 0] + dx))
+            for dy in (-h, h):
+                j = int(np.rint(ijk[a, 1] + dy))
+                for dz in (-h, h):
+                    k = int(np.rint(ijk[a, 2] + dz))
+                    if i < 0 or j < 0 or k < 0 or i >= n0 or j >= n1 or k >= n2 or not mask[i, j, k]:
+                        out[a] = False
+                        break
+                if not out[a]:
+                    break
+            if not out[a]:
+                break
+    return out
 
 
 def suction_of_moves(ws: Workspace, q: np.ndarray, kind: list[str] | None = None) -> np.ndarray:

@@ -163,5 +163,8 @@ def warm_up() -> None:
     from .suction import SuctionGrid, swept_exact
 
     sample_masks_onto([mask], M, M, (2, 2, 2))
+    from .metrics import _cube_inside
+
+    _cube_inside(np.zeros((1, 3)), 0.1, mask)
     swept_exact(VoxelGrid(mask, M), np.zeros((1, 3)), 1.0, np.zeros(1, np.int64), 1)
     SuctionGrid(VoxelGrid(mask, M), 1.0).swept_by(np.zeros((1, 3)))
