@@ -75,3 +75,21 @@ def test_interrupted_at_random_instants_all_old_or_all_new(tmp_path):
     assert forced.returncode == 0, forced.stderr
     name, n_plan, n_csv, n_curve = set_of(out)
     assert name == "layered" and n_plan == n_csv == n_curve
+
+
+def test_the_files_are_written_again_from_plan_json_alone(tmp_path):
+    first = subprocess.run(vcpp("plan", *CASE, "--planner", "aspiration", "--out", tmp_path / "a"),
+                           capture_output=True, text=True)
+    assert first.returncode == 0, first.stderr
+    again = subprocess.run(vcpp("outputs", tmp_path / "a" / "plan.json", "--out", tmp_path / "b"),
+                           capture_output=True, text=True)
+    assert again.returncode == 0, again.stderr
+    # the same plan: waypoints, their CSV rows and the curve's points to the byte
+    for name in ("waypoints.csv", "path.mrk.json", "path.vtp"):
+        assert (tmp_path / "a" / name).read_bytes() == (tmp_path / "b" / name).read_bytes(), name
+    a, b = (json.loads((tmp_path / x / "plan.json").read_text()) for x in ("a", "b"))
+    assert a["waypoints"] == b["waypoints"] and a["metrics"] == b["metrics"]
+    import nrrd
+
+    for name in ("coverage.seg.nrrd", "coverage_planning_grid.seg.nrrd"):
+        assert np.array_equal(nrrd.read(str(tmp_path / "a" / name))[0], nrrd.read(str(tmp_path / "b" / name))[0])

@@ -149,3 +149,35 @@ def simulated_round(plan_path: str | os.PathLike, out_dir: str | os.PathLike, st
     rr = replan(doc, post_path, doc.q[upto])
     files = write_outputs(rr.result, out, prefix="replan_", picture=True) if rr.status == "planned" else {}
     return DemoLoop(upto, post_path, cmp, cmp_files, rr, files)
+
+
+def rewrite_outputs(plan_path: str | os.PathLike, out_dir: str | os.PathLike, replace_existing: bool = False,
+                    picture: bool = True) -> dict:
+    """Write every file of a plan again from its ``plan.json`` alone (its input file must still be there):
+    the input is read and gridded as the plan says, the plan's own waypoints, metrics, swept share and
+    suction flags are kept (nothing is planned again). The files are one output set (see
+    :func:`plan_and_write`). Returns the files by role."""
+    import numpy as np
+
+    from .atomic import check_output_folder, staged_folder
+    from .outputs.files import write_outputs
+    from .plan.document import load_plan
+    from .planning.pipeline import PlanResult, prepare
+    from .planning.planner import Plan
+
+    check_output_folder(out_dir, replace_existing)
+    doc = load_plan(plan_path)
+    req = doc.inputs("writing the plan's files again")
+    prep = prepare(req)
+    grid = prep.workspace.hematoma
+    if doc.grid_shape is not None and (tuple(doc.grid_shape) != grid.shape
+                                       or not np.allclose(doc.grid_ijk_to_ras, grid.ijk_to_ras, atol=1e-6)):
+        raise VCPPError(f"{plan_path}: its input {req.input} no longer gives the plan's grid (the file changed?): "
+                        "plan it again")
+    plan = Plan(list(doc.kind), doc.q, doc.tip_ras, doc.voxel, req.params, doc.shell_width_mm, list(doc.notes))
+    result = PlanResult(req, prep, plan, dict(doc.metrics), dict(doc.timing), list(doc.warnings), doc.swept,
+                        doc.suction)
+    final = Path(out_dir)
+    with staged_folder(out_dir, replace_existing) as stage:
+        files = write_outputs(result, stage, picture=picture)
+    return {k: final / v.name for k, v in files.items()}

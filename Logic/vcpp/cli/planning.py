@@ -292,6 +292,14 @@ def _trajectory_set(args, req) -> int:
     return 0
 
 
+def cmd_outputs(args) -> int:
+    from ..workflows import rewrite_outputs
+
+    files = rewrite_outputs(args.plan, args.out, replace_existing=args.force)
+    print(f"wrote {', '.join(str(f) for f in files.values())} (from {args.plan}; nothing planned again)")
+    return 0
+
+
 # ----------------------------------------------------------------- demo ----
 def cmd_demo(args) -> int:
     from ..plan.document import PlannerParams, PlanRequest
@@ -399,6 +407,11 @@ def register(command) -> None:
     p.add_argument("--planner", default="aspiration", help=f"planner of those plans. {planner_help()}")
     add_output(p, "search")
     p.set_defaults(func=cmd_trajectory)
+
+    p = command("outputs", "write a plan's files again from its plan.json alone (curve, segments, CSV, VTK, picture)")
+    p.add_argument("plan", help="plan.json (its input file must still be where it says)")
+    add_output(p)
+    p.set_defaults(func=cmd_outputs)
 
     p = command("demo", "plan a shipped phantom with the three planners, simulate a partial procedure, compare and re-plan")
     p.add_argument("--case", default="case3", help="shipped phantom case1 .. case7")
