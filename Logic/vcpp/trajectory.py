@@ -120,22 +120,28 @@ def cone_directions(axis: np.ndarray, cone_deg: float, n: int) -> np.ndarray:
 _SHARED: dict = {}  # the inputs every candidate shares (the hematoma, its margin, obstacles, target)
 
 
-def _score_one(job: tuple[int, np.ndarray, str]) -> Candidate:
-    from .planning.metrics import cleared_ml
+def reachable_tips(request: PlanRequest, grid, margin, robot, entry, target, obstacles) -> tuple[int, np.ndarray]:
+    """How many voxels of ``margin``'s shrunk volume the tip reaches from ``entry`` toward ``target``
+    (RAS mm) with ``robot``, and their centres (RAS mm): what a trajectory is scored by."""
     from .planning.workspace import build_workspace, compute_reachability
     from .robot.entry import EntryFrame
+
+    frame = EntryFrame.from_points(entry, target, request.standoff)
+    reach = compute_reachability(build_workspace(grid, margin, robot, frame, request.body, obstacles))
+    return int(reach.reachable_voxels), reach.tips_ras[reach.reachable]
+
+
+def _score_one(job: tuple[int, np.ndarray, str]) -> Candidate:
+    from .planning.metrics import cleared_ml
 
     _, e, tube = job
     sh = _SHARED
     request, lv, margin, obstacles, target = sh["request"], sh["lv"], sh["margin"], sh["obstacles"], sh["target"]
     c = Candidate(np.asarray(e, float), np.asarray(target, float), tube)
     try:
-        frame = EntryFrame.from_points(e, target, request.standoff)
-        ws = build_workspace(lv.grid, margin, resolve_robot(tube), frame, request.body, obstacles)
-        reach = compute_reachability(ws)
-        c.reachable_voxels = int(reach.reachable_voxels)
+        c.reachable_voxels, tips = reachable_tips(request, lv.grid, margin, resolve_robot(tube), e, target, obstacles)
         # what suction at every reachable voxel clears of the whole clot (every piece counts)
-        c.covered_ml = cleared_ml(lv.clot, reach.tips_ras[reach.reachable], request.aspiration_radius_mm)
+        c.covered_ml = cleared_ml(lv.clot, tips, request.aspiration_radius_mm)
         c.residual_ml = lv.clot.volume_ml - c.covered_ml
     except VCPPError as exc:  # e.g. the straight part crosses a structure to avoid
         c.status, c.reason = "refused", str(exc)

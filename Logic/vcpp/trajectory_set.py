@@ -57,13 +57,9 @@ class Candidate:
 def _reachable_clearing(request: PlanRequest, clot, margin, obstacles, entry, target) -> np.ndarray:
     """Flat indices of the clot's voxels suction clears at every voxel centre the tip reaches."""
     from .planning.metrics import within_radius
-    from .planning.workspace import build_workspace, compute_reachability
-    from .robot.entry import EntryFrame
+    from .trajectory import reachable_tips
 
-    frame = EntryFrame.from_points(entry, target, request.standoff)
-    ws = build_workspace(clot, margin, request.robot, frame, request.body, obstacles)
-    reach = compute_reachability(ws)
-    tips = reach.tips_ras[reach.reachable]
+    _, tips = reachable_tips(request, clot, margin, request.robot, entry, target, obstacles)
     if not len(tips):
         return np.zeros(0, np.int64)
     return np.flatnonzero(within_radius(clot, tips, request.aspiration_radius_mm))

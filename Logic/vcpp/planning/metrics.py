@@ -55,12 +55,7 @@ def tip_path(ws: Workspace, q: np.ndarray, step: float) -> np.ndarray:
 
 def tip_path_points(robot, q: np.ndarray, step: float) -> np.ndarray:
     """Robot-frame tip samples along every synchronous move of ``q`` (``Robot``), at most ``step`` mm apart."""
-    q = np.atleast_2d(q)
-    if len(q) < 2:
-        return robot.fk(q)
-    qa, qb = q[:-1], q[1:]
-    qs, _ = robot.sample_moves(qa, qb, np.maximum(motion_instants(robot, qa, qb, step), 2))
-    return robot.fk(qs)
+    return robot_move_samples(robot, np.eye(4), q, step)[0]
 
 
 def tip_path_length(ws: Workspace, q: np.ndarray, step: float = TIP_STEP_MM) -> float:
