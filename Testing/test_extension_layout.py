@@ -72,5 +72,5 @@ def test_installed_module_sources_parse_and_name_only_installed_lib_modules(inst
     tree = ast.parse(src, feature_version=(3, 9))
     lib = {n.module for n in ast.walk(tree) if isinstance(n, ast.ImportFrom) and n.module and n.module.startswith("VCPPModuleLib")}
     names = {a.name for n in ast.walk(tree) if isinstance(n, ast.ImportFrom) and n.module == "VCPPModuleLib" for a in n.names}
-    assert lib == {"VCPPModuleLib"} and names == {"mrml"}
-    assert (install_tree / "VCPPModuleLib" / "mrml.py").is_file()
+    assert lib == {"VCPPModuleLib"} and names == {"mrml", "robot_view"}
+    assert all((install_tree / "VCPPModuleLib" / f"{n}.py").is_file() for n in names)

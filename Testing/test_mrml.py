@@ -111,7 +111,7 @@ def test_line_points_are_world_coordinates():
     tr = scene.AddNewNodeByClass("vtkMRMLLinearTransformNode", "shift")
     shift = np.eye(4)
     shift[:3, 3] = [1, 2, 3]
-    tr.SetMatrixTransformToParent(mm._vtk_matrix(shift))
+    tr.SetMatrixTransformToParent(mm.vtk_matrix(shift))
     line.SetAndObserveTransformNodeID(tr.GetID())
     e, t = mm.line_points(line)
     assert np.allclose(e, [11, 22, 33]) and np.allclose(t, [1, 2, 3])

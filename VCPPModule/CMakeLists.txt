@@ -8,6 +8,7 @@ set(MODULE_PYTHON_SCRIPTS
   ${MODULE_NAME}.py
   VCPPModuleLib/__init__.py
   VCPPModuleLib/mrml.py
+  VCPPModuleLib/robot_view.py
   )
 
 # Resources beside the module file: self.resourcePath("UI/VCPPModule.ui") finds them the same

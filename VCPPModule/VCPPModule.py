@@ -39,6 +39,14 @@ def ensure_dependencies(ask: bool = True) -> bool:
     return True
 
 
+try:  # the Logic package: beside this file in the extension, pip-installed for a source tree
+    from vcpp import defaults
+    from vcpp.planning.registry import planner_names
+except ImportError as exc:  # pragma: no cover - only inside a Slicer without the package
+    raise ImportError("VCPP's Logic package 'vcpp' is missing: build the extension, or from a source tree run "
+                      "'PythonSlicer -m pip install -e /path/to/VCPP' once") from exc
+
+
 class VCPPModule(ScriptedLoadableModule):
     def __init__(self, parent):
         ScriptedLoadableModule.__init__(self, parent)
@@ -50,8 +58,9 @@ class VCPPModule(ScriptedLoadableModule):
         parent.helpText = (
             "3-D volume coverage path planning for robot-assisted intracerebral hemorrhage evacuation with a "
             "two-tube concentric-tube aspiration robot: choose the hematoma segment and the trajectory, compare "
-            "tubes, plan (VCPP or layer-by-layer), send the plan to the robot over OpenIGTLink, and after a new CT "
-            "compare pre- and post-operative volumes and re-plan the residual. See the README of the extension.")
+            f"tubes, plan ({PLANNER_HELP}), send the plan to the robot over OpenIGTLink and watch it move, and "
+            "after a new CT compare pre- and post-operative volumes and re-plan the residual. See the README of "
+            "the extension.")
         parent.acknowledgementText = (
             "Implements the 3-D volume coverage path planning (VCPP) algorithm for robotic intracerebral "
             "hemorrhage evacuation published in IEEE Robotics and Automation Letters, and the layer-by-layer "
@@ -59,12 +68,9 @@ class VCPPModule(ScriptedLoadableModule):
             "robot protocol of Tokuda et al. (OpenIGTLink).")
 
 
-try:  # the Logic package: beside this file in the extension, pip-installed for a source tree
-    from vcpp import defaults
-    from vcpp.planning.registry import planner_names
-except ImportError as exc:  # pragma: no cover - only inside a Slicer without the package
-    raise ImportError("VCPP's Logic package 'vcpp' is missing: build the extension, or from a source tree run "
-                      "'PythonSlicer -m pip install -e /path/to/VCPP' once") from exc
+#: the planners the panel offers, as the help text names them
+PLANNER_HELP = ", ".join({"vcpp": "vcpp: the paper's volume coverage planner", "layered": "layered: layer by layer",
+                          "aspiration": "aspiration: sweeps with suction on"}.get(n, n) for n in planner_names())
 
 
 @parameterNodeWrapper
@@ -76,6 +82,7 @@ class VCPPParameterNode:
     tube: Annotated[str, Choice(["r17", "r19", "r21", "r23", "paper-physical", "custom"])] = defaults.TUBE
     radius: Annotated[float, WithinRange(5.0, 60.0)] = 17.0
     margin: Annotated[float, WithinRange(0.0, 20.0)] = defaults.MARGIN_MM
+    aspirationRadius: Annotated[float, WithinRange(0.5, 10.0)] = defaults.ASPIRATION_RADIUS_MM
     voxelSize: Annotated[float, WithinRange(0.25, 4.0)] = defaults.VOXEL_SIZE_MM
     planner: Annotated[str, Choice(list(planner_names()))] = defaults.PLANNER
     weightBeta1: Annotated[float, WithinRange(0.0, 1.0)] = defaults.WEIGHTS[0]
@@ -97,6 +104,7 @@ class VCPPModuleWidget(ScriptedLoadableModuleWidget, VTKObservationMixin):
         self._timer = qt.QTimer()
         self._timer.setInterval(100)
         self._timer.timeout.connect(self.onPoll)
+        self._reached = -1  # the last plan waypoint the robot reached (the live view splits the path there)
 
     def setup(self) -> None:
         ScriptedLoadableModuleWidget.setup(self)
@@ -199,6 +207,7 @@ class VCPPModuleWidget(ScriptedLoadableModuleWidget, VTKObservationMixin):
         res = self._run("plan", lambda: self.logic.plan(self._parameterNode, self._segment_id()))
         if res:
             self.ui.waypointSlider.maximum = max(0, len(res.plan) - 1)
+            self.ui.waypointSlider.value = 0  # the tube is shown at the first waypoint
             self.ui.statusLabel.text = self.logic.statusText(res.metrics)
 
     def onWaypoint(self, index: int) -> None:
@@ -230,12 +239,19 @@ class VCPPModuleWidget(ScriptedLoadableModuleWidget, VTKObservationMixin):
                 self.ui.progressBar.value = ev.reached
             self.ui.statusLabel.text = (f"{ev.kind}: {ev.message or f'{ev.reached}/{ev.total} waypoints'}, swept "
                                         f"{100 * ev.coverage:.1f} %")
-            if ev.q is not None:
-                self.logic.showRobotAt(self._parameterNode, ev.q)
+            self._reached = ev.reached - 1
             if ev.kind in ("done", "stopped", "failed"):
+                self._show_robot()
                 self._execution = None
                 self._timer.stop()
-                break
+                return
+        self._show_robot()
+
+    def _show_robot(self) -> None:
+        """The robot where it last said it is (tip transform, tube model, waypoints done / to come)."""
+        ex = self._execution
+        if ex is not None:
+            self.logic.showRobot(self._parameterNode, ex.current_q, ex.current_pose, self._reached)
 
     def onStop(self) -> None:
         if self._execution is not None:
@@ -255,7 +271,7 @@ class VCPPModuleWidget(ScriptedLoadableModuleWidget, VTKObservationMixin):
     def onReplan(self) -> None:
         rr = self._run("re-plan", lambda: self.logic.replan(self._parameterNode, self.ui.postSegmentSelector.currentSegmentID(),
                                                             self.ui.cavitySegmentSelector.currentSegmentID() or None,
-                                                            self._current_q()))
+                                                            self._current_q(), self._segment_id()))
         if rr:
             self.ui.statusLabel.text = rr.message
 
@@ -287,7 +303,7 @@ class VCPPModuleLogic(ScriptedLoadableModuleLogic):
         params = PlannerParams(planner=p.planner, weights=(p.weightBeta1, p.weightBeta2, p.weightAlpha), seed=p.seed)
         return PlanRequest(input=p.segmentation.GetName() if p.segmentation else "", entry_ras=tuple(entry),
                            target_ras=tuple(target), robot=robot, voxel_size=p.voxelSize, margin_mm=p.margin,
-                           params=params)
+                           aspiration_radius_mm=p.aspirationRadius, params=params)
 
     def _hematoma(self, p, segment_id):
         from VCPPModuleLib import mrml
@@ -316,7 +332,7 @@ class VCPPModuleLogic(ScriptedLoadableModuleLogic):
         request = self._request(p)
         warm_up()
         result = plan_prepared(request, prepare(request, hematoma=self._hematoma(p, segment_id)))
-        nodes = mrml.show_plan(slicer.mrmlScene, result)
+        nodes = mrml.show_plan(slicer.mrmlScene, result, waypoint=0)  # the tube where the slider starts
         p.plan = nodes["plan"]
         return result
 
@@ -366,9 +382,14 @@ class VCPPModuleLogic(ScriptedLoadableModuleLogic):
         doc = mrml.stored_plan(p.plan)
         self._show_tube(p, f"{p.plan.GetName()[:-len(' plan')]} tube", doc.q[min(max(index, 0), len(doc) - 1)])
 
-    def showRobotAt(self, p, q) -> None:
-        if p.plan is not None:
-            self._show_tube(p, "VCPP robot (current)", q)
+    def showRobot(self, p, q=None, pose=None, reached: int = -1):
+        """The robot in the scene where it reports itself: joints ``q`` and / or tip pose ``pose`` (RAS);
+        ``reached``, the last plan waypoint done. See VCPPModuleLib.robot_view."""
+        from VCPPModuleLib import mrml, robot_view
+
+        if p.plan is None:
+            return None
+        return robot_view.show_robot(slicer.mrmlScene, mrml.stored_plan(p.plan), q, pose, reached)
 
     def journalPath(self, p):
         """The execution journal of the chosen plan (one per plan, in Slicer's temporary folder)."""
@@ -414,7 +435,7 @@ class VCPPModuleLogic(ScriptedLoadableModuleLogic):
         mrml.show_comparison(slicer.mrmlScene, cmp)
         return cmp.report()
 
-    def replan(self, p, post_segment_id, cavity_segment_id=None, current_q=None):
+    def replan(self, p, post_segment_id, cavity_segment_id=None, current_q=None, segment_id=None):
         """Re-plan the residual from the robot's current configuration (``current_q``, as the link
         reports it, else the journal's last reached waypoint), the margin kept from brain around the
         residual and the cavity segment (derived from pre/post when none is given); shown as a new plan."""
@@ -424,15 +445,19 @@ class VCPPModuleLogic(ScriptedLoadableModuleLogic):
         doc = mrml.stored_plan(p.plan)
         cavity = None if not cavity_segment_id else mrml.segment_structure(p.postSegmentation, cavity_segment_id)
         q = self.currentConfiguration(p) if current_q is None else current_q
-        rr = replan(doc, mrml.segment_structure(p.postSegmentation, post_segment_id), q, cavity=cavity)
+        # the pre-operative segment in memory: the brain around it is what the margin is kept from
+        original = self._hematoma(p, segment_id).grid if segment_id and p.segmentation is not None else None
+        rr = replan(doc, mrml.segment_structure(p.postSegmentation, post_segment_id), q, cavity=cavity,
+                    original=original)
         if rr.status == "planned":
-            p.plan = mrml.show_plan(slicer.mrmlScene, rr.result, prefix="VCPP re-plan")["plan"]  # execute this next
+            # execute this next; its tube shown where it starts (where the robot is)
+            p.plan = mrml.show_plan(slicer.mrmlScene, rr.result, waypoint=0, prefix="VCPP re-plan")["plan"]
         return rr
 
     def newCT(self, p, segment_id, post_segment_id, cavity_segment_id=None, current_q=None):
         """The intraoperative step after a new CT: compare pre/post, then re-plan the residual."""
         report = self.compare(p, segment_id, post_segment_id)
-        return report, self.replan(p, post_segment_id, cavity_segment_id, current_q)
+        return report, self.replan(p, post_segment_id, cavity_segment_id, current_q, segment_id)
 
 
 class VCPPModuleTest(ScriptedLoadableModuleTest):

@@ -150,6 +150,9 @@ class StandIn:
             factory.RegisterConverterRule(slicer.vtkBinaryLabelmapToClosedSurfaceConversionRule())
             factory.RegisterConverterRule(slicer.vtkClosedSurfaceToBinaryLabelmapConversionRule())
         slicer.mrmlScene = slicer.vtkMRMLScene()
+        # Slicer's application logic owns the scene's selection and interaction nodes (units, placing)
+        self.application_logic = slicer.vtkMRMLApplicationLogic()
+        self.application_logic.SetMRMLScene(slicer.mrmlScene)
         slicer.app = _Application(self.qapp, temporary_path, lambda: slicer.mrmlScene)
         slicer.modules = types.SimpleNamespace()
         from . import parameters, scripted  # they import qt and ctk: after those exist

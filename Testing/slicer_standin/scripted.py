@@ -5,14 +5,13 @@ Kept: the module description defaults and icon lookup, ``slicer.selfTests`` regi
 finding ``<ModuleName>Test``; the widget's ``moduleName``, its parent panel and ``self.layout``,
 ``resourcePath`` through ``slicer.util.modulePath``, the developer section only in developer mode (off
 here); the logic's singleton ``vtkMRMLScriptedModuleNode`` parameter node tagged with the module name;
-the test case's ``delayDisplay`` (logged, events processed). Left out: reload, edit-source and
+the test case's ``delayDisplay`` (through ``slicer.util.delayDisplay``). Left out: reload, edit-source and
 screenshot helpers.
 """
 
 from __future__ import annotations
 
 import importlib
-import logging
 import os
 import unittest
 
@@ -119,8 +118,7 @@ class ScriptedLoadableModuleTest(unittest.TestCase):
         self.messageDelay = 50
 
     def delayDisplay(self, message: str, requestedDelay=None, msec=None) -> None:
-        logging.info(message)
-        slicer.app.processEvents()
+        slicer.util.delayDisplay(message, self.messageDelay if msec is None else msec)
 
     def setUp(self) -> None:
         pass

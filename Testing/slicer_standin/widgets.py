@@ -151,6 +151,10 @@ class _NodeComboBox(QtWidgets.QWidget):
                 if self._listed(node):
                     nodes.append(node)
         self._nodes = ([None] if getattr(self, "_none", False) else []) + nodes
+        for node, tag in getattr(self, "_name_tags", []):
+            node.RemoveObserver(tag)
+        # the list follows renames, as Slicer's scene model does
+        self._name_tags = [(n, n.AddObserver("ModifiedEvent", lambda *_: self._rename())) for n in nodes]
         blocked = self.combo.blockSignals(True)
         self.combo.clear()
         for n in self._nodes:
@@ -160,6 +164,11 @@ class _NodeComboBox(QtWidgets.QWidget):
         if current is None and not getattr(self, "_none", False) and nodes:
             current = nodes[0]  # a QComboBox takes its first item
         self._select(current)
+
+    def _rename(self) -> None:
+        for i, n in enumerate(self._nodes):
+            if n is not None and self.combo.itemText(i) != n.GetName():
+                self.combo.setItemText(i, n.GetName())
 
     def _select(self, node) -> None:
         changed = node is not self._current

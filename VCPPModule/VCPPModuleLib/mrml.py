@@ -28,7 +28,7 @@ def _np_from_vtk_matrix(m) -> np.ndarray:
     return np.array([[m.GetElement(r, c) for c in range(4)] for r in range(4)])
 
 
-def _vtk_matrix(a: np.ndarray):
+def vtk_matrix(a: np.ndarray):
     from vtkmodules.vtkCommonMath import vtkMatrix4x4
 
     m = vtkMatrix4x4()
@@ -145,7 +145,7 @@ def set_segment(segmentation_node, name: str, mask: np.ndarray, ijk_to_ras: np.n
     spacing = np.linalg.norm(ijk_to_ras[:3, :3], axis=0)
     image.SetSpacing(*spacing)
     image.SetOrigin(*ijk_to_ras[:3, 3])
-    image.SetDirectionMatrix(_vtk_matrix(np.vstack([np.hstack([ijk_to_ras[:3, :3] / spacing, [[0], [0], [0]]]),
+    image.SetDirectionMatrix(vtk_matrix(np.vstack([np.hstack([ijk_to_ras[:3, :3] / spacing, [[0], [0], [0]]]),
                                                     [0, 0, 0, 1]])))
     kji = np.ascontiguousarray(np.transpose(mask.astype(np.uint8), (2, 1, 0)))
     image.GetPointData().SetScalars(numpy_to_vtk(kji.ravel(), deep=True))
@@ -196,19 +196,19 @@ def set_table(table_node, rows: list[tuple[str, str]]) -> None:
     table_node.SetAndObserveTable(t)
 
 
-def tube_polydata(robot, robot_to_ras: np.ndarray, q: np.ndarray, radius_mm: float = 0.9):
-    """The robot's backbone at ``q`` as a tube surface (VTK polydata, RAS)."""
+#: the drawn radii (mm) of the outer (straight) and inner (curved) tube: a picture, not the robot's
+OUTER_TUBE_RADIUS_MM, INNER_TUBE_RADIUS_MM = 1.2, 0.8
+
+
+def _polyline_tube(points: np.ndarray, radius_mm: float):
     from vtkmodules.vtkCommonCore import vtkPoints
     from vtkmodules.vtkCommonDataModel import vtkCellArray, vtkPolyData, vtkPolyLine
     from vtkmodules.vtkFiltersCore import vtkTubeFilter
 
-    from vcpp.robot.entry import transform_points
-
-    p = transform_points(robot_to_ras, robot.backbone(np.asarray(q, float), step=0.5))
     pts = vtkPoints()
     line = vtkPolyLine()
-    line.GetPointIds().SetNumberOfIds(len(p))
-    for i, x in enumerate(p):
+    line.GetPointIds().SetNumberOfIds(len(points))
+    for i, x in enumerate(points):
         pts.InsertNextPoint(*x)
         line.GetPointIds().SetId(i, i)
     cells = vtkCellArray()
@@ -222,6 +222,26 @@ def tube_polydata(robot, robot_to_ras: np.ndarray, q: np.ndarray, radius_mm: flo
     tube.SetNumberOfSides(12)
     tube.Update()
     return tube.GetOutput()
+
+
+def tube_polydata(robot, robot_to_ras: np.ndarray, q: np.ndarray):
+    """Both tubes of the robot at ``q`` as tube surfaces (VTK polydata, RAS mm) along the reference
+    kinematics: the outer tube on the insertion axis up to its tip, the inner tube's exposed curve from
+    there to the robot's tip (``robot.backbone``, the same backbone every check uses)."""
+    from vtkmodules.vtkFiltersCore import vtkAppendPolyData
+
+    from vcpp.robot.entry import transform_points
+
+    q = np.asarray(q, float)
+    l1, l2 = robot.lengths(q)
+    outer = transform_points(robot_to_ras, np.array([[0.0, 0.0, 0.0], [0.0, 0.0, max(float(l1), 1e-3)]]))
+    inner = transform_points(robot_to_ras, robot.curve(q, max(2, int(np.ceil(float(l2) / 0.5)) + 1))[0])
+    append = vtkAppendPolyData()
+    append.AddInputData(_polyline_tube(outer, OUTER_TUBE_RADIUS_MM))
+    if float(l2) > 1e-6:
+        append.AddInputData(_polyline_tube(inner, INNER_TUBE_RADIUS_MM))
+    append.Update()
+    return append.GetOutput()
 
 
 def store_plan(text_node, doc: PlanDocument) -> None:

@@ -63,11 +63,12 @@ def structure_on(grid: VoxelGrid, st: Structure, post_to_pre_ras: np.ndarray | N
 
 
 def residual_on_plan_lattice(plan: PlanDocument, post: str | os.PathLike | Structure, segment: str | None = None,
-                             label: int | None = None, post_to_pre_ras: np.ndarray | None = None
-                             ) -> tuple[LoadedVolume, VoxelGrid | None]:
+                             label: int | None = None, post_to_pre_ras: np.ndarray | None = None,
+                             original: VoxelGrid | None = None) -> tuple[LoadedVolume, VoxelGrid | None]:
     """The post-operative hematoma (all pieces) on the original plan's voxel lattice, and the
     original hematoma on the same grid (None when the plan's input file is not there any more).
-    ``post`` is a file or a :class:`Structure` in memory."""
+    ``post`` is a file or a :class:`Structure` in memory; ``original``, the pre-operative hematoma in
+    memory on the plan's grid (a Slicer segment: no file to re-read), else the plan's input file."""
     if plan.grid_shape is None:
         raise VCPPError("the plan file has no planning grid: re-plan needs a plan written by VCPP 0.1 or later")
     st = post if isinstance(post, Structure) else read_structure(post, segment, label)
@@ -79,12 +80,13 @@ def residual_on_plan_lattice(plan: PlanDocument, post: str | os.PathLike | Struc
     # the plan's own grid is included: the original hematoma lies in it
     grid = covering_grid(ref, np.vstack([corners, ref.ijk_to_ras_points(np.array([[0, 0, 0], np.array(ref.shape) - 1]))]))
     mask = structure_on(grid, st, post_to_pre_ras)
+    pre = original
     original = None
     req = plan.inputs("re-planning")
-    if req.input and Path(req.input).exists():
-        pre = load_hematoma(req.input, req.segment, req.label, req.voxel_size, req.component)
-        if pre.grid.shape == ref.shape and np.allclose(pre.grid.ijk_to_ras, ref.ijk_to_ras, atol=1e-6):
-            original = grid.with_mask(embed(pre.grid, grid))
+    if pre is None and req.input and Path(req.input).exists():
+        pre = load_hematoma(req.input, req.segment, req.label, req.voxel_size, req.component).grid
+    if pre is not None and pre.shape == ref.shape and np.allclose(pre.ijk_to_ras, ref.ijk_to_ras, atol=1e-6):
+        original = grid.with_mask(embed(pre, grid))
     return LoadedVolume(grid.with_mask(mask), source_ml, {"file": str(st.source.get("file", "")), "segment": segment},
                         []), original
 
@@ -111,7 +113,8 @@ def tube_survey(request: PlanRequest, residual: LoadedVolume, tubes: list[str] |
 def replan(plan: PlanDocument, post: str | os.PathLike | Structure, current_q: np.ndarray, segment: str | None = None,
            label: int | None = None, post_to_pre_ras: np.ndarray | None = None,
            body: str = "original+residual", cavity: str | os.PathLike | Structure | None = None,
-           cavity_segment: str | None = None, survey_tubes: bool = True) -> ReplanResult:
+           cavity_segment: str | None = None, survey_tubes: bool = True,
+           original: VoxelGrid | None = None) -> ReplanResult:
     """Plan the residual hematoma from ``current_q`` with the original frame, tube and obstacles.
 
     The margin is kept from brain tissue: from the wall of the region that is not brain, the
@@ -120,7 +123,8 @@ def replan(plan: PlanDocument, post: str | os.PathLike | Structure, current_q: n
     brain shift included; otherwise it is derived as the original hematoma minus the residual,
     which assumes the brain has not moved into the cavity. The plan's notes say which was used.
     ``survey_tubes``: where the tube reaches less than half of the residual's safe volume, how far
-    each tube of the set would reach (five more reachability runs)."""
+    each tube of the set would reach (five more reachability runs). ``original``: the pre-operative
+    hematoma in memory on the plan's grid, where the plan's input is not a file (Slicer)."""
     if body not in ("original+residual", "residual"):
         raise VCPPError(f"re-planning body volume must be 'original+residual' or 'residual', got {body!r}")
     robot = plan.robot
@@ -129,7 +133,7 @@ def replan(plan: PlanDocument, post: str | os.PathLike | Structure, current_q: n
         raise VCPPError(f"the current configuration must be three numbers beta1,beta2,alpha; got {current_q}")
     if not robot.within_limits(q0):
         raise VCPPError("the current configuration is outside the robot's joint limits: check «q» or the journal")
-    residual, original = residual_on_plan_lattice(plan, post, segment, label, post_to_pre_ras)
+    residual, original = residual_on_plan_lattice(plan, post, segment, label, post_to_pre_ras, original)
     body_grid = None
     notes = []
     cavity_mask = None

@@ -100,6 +100,8 @@ class Actuators:
                 self._save_state()
                 # motion_s: the move's duration at the actuator limits (real time, before the time scale)
                 self.log(event="reached", index=i, q=self.q.tolist(), motion_s=float(self.robot.move_time(qa, qb)))
+                if not self.queue:  # at rest: where it stopped, before the word that it arrived
+                    self.stream(conn)
                 self.send(conn, status("MOVE_TO_TARGET", STATUS_OK, i, "REACHED"))
             if not self.queue:
                 return
