@@ -122,7 +122,7 @@ def test_the_module_clicked_through_the_whole_workflow(gui, tmp_path):
     pics = pictures_dir(tmp_path)
 
     def grab(name: str) -> None:
-        panel.resize(460, panel.sizeHint().height())  # the width of Slicer's module panel, all of its height
+        panel.resize(460, panel.sizeHint.height())  # the width of Slicer's module panel, all of its height
         assert panel.grab().save(str(pics / f"panel-{name}.png"))
 
     # the module as Slicer lists it: title, every planner in the help, the icon found
