@@ -315,3 +315,63 @@ def test_suction_is_off_on_moves_that_leave_the_margin_and_only_suction_on_moves
     share = float((d <= 2.0).mean())
     assert abs(share - out.metrics["swept_coverage"]) < 0.01
     assert out.metrics["suction_off_moves"] == int((~on[1:]).sum())
+
+
+def test_sweep_passes_run_parallel_to_the_axis_at_full_speed_inside_the_margin(case7_plans):
+    """Each pass of the coordinated sweep moves the outer tube alone (l2, alpha fixed): the tip goes
+    parallel to the entry axis at the tubes' speed, inside the margin by an independent 0.25 mm sampler."""
+    from vcpp.planning.planner import candidates
+    from vcpp.planning.sweeps import sweep_path
+
+    req, prep, res = case7_plans
+    ws = prep.workspace
+    robot = ws.robot
+    cand = candidates(ws, prep.reach, PlannerParams(planner="aspiration"), 2.0)
+    q = sweep_path(ws, cand, 2.0)
+    assert len(q) >= 20 and len(q) % 2 == 0
+    a, b = q[0::2], q[1::2]
+    la1, la2 = robot.lengths(a)
+    lb1, lb2 = robot.lengths(b)
+    assert np.allclose(la2, lb2) and np.allclose(a[:, 2], b[:, 2])  # the curve and the rotation stay
+    assert np.all(np.abs(lb1 - la1) >= 1.0 - 1e-9)
+    axis = ws.robot_to_ras[:3, 2] / np.linalg.norm(ws.robot_to_ras[:3, 2])
+    for qa, qb in zip(a, b):
+        tips = _fine(ws, qa, qb)
+        d = tips[-1] - tips[0]
+        assert np.linalg.norm(np.cross(d / np.linalg.norm(d), axis)) < 1e-9  # parallel to the axis
+        assert _inside_margin(ws, tips)
+        # the move takes its length at the tubes' speed: the tip goes at full speed
+        assert robot.move_time(qa, qb) == pytest.approx(np.linalg.norm(d) / robot.v_beta, rel=1e-9)
+    assert ws.motions_valid(a, b).all()
+
+
+def test_the_sweep_first_is_faster_than_the_greedy_path_alone_and_sweeps_as_much(case7_plans):
+    """On case7 at 2 mm the coordinated sweep saves 15 % of the motion (measured 14.7 against 17.3 min)."""
+    from vcpp.planning.aspiration import AspirationPlanner, grow_path, prune_waypoints, sweep_swept
+    from vcpp.planning.planner import candidates
+    from vcpp.planning.suction import SuctionGrid
+    from vcpp.planning.wavefront import shell_width_mm
+
+    req, prep, res = case7_plans
+    ws = prep.workspace
+    params = PlannerParams(planner="aspiration")
+    cand = candidates(ws, prep.reach, params, 2.0)
+    cover = SuctionGrid(ws.hematoma, 2.0)
+    target = cover.covered(cover.voxels_of(cand.tips_ras))
+    leave = int(0.005 * ws.hematoma.voxels)
+    near = np.zeros(ws.tips.shape, bool)  # the in-margin neighbours of reachable voxels count too, as the planner's
+    near[tuple(cover.voxels_of(cand.tips_ras).T)] = True
+    near = ndimage.binary_dilation(near, np.ones((3, 3, 3), bool)) & ws.tips.mask
+    extra = np.setdiff1d(cover.covered(np.argwhere(near)), target, assume_unique=True)
+    alone, _ = grow_path(ws, cover, cand, target, leave, shell_width_mm(ws, params.shells), params, extra)
+    alone = prune_waypoints(ws, cover, alone, target, params.jump_mm)
+    kept = AspirationPlanner().plan_stops(ws, cand, params).q
+
+    def motion(q):
+        return float(ws.robot.move_time(q[:-1], q[1:]).sum())
+
+    def swept(q):
+        return int(np.isin(target, sweep_swept(ws, cover, q)).sum())
+
+    assert motion(kept) <= 0.95 * motion(alone)
+    assert swept(kept) >= swept(alone) - 0.005 * len(target)

@@ -102,13 +102,13 @@ def check_robot_shown(doc, state_q=None) -> np.ndarray:
     q = joints_of_pose(doc.robot, m, doc.robot_to_ras, float(doc.q[0][2])) if state_q is None else state_q
     assert q is not None
     tip = transform_points(doc.robot_to_ras, doc.robot.fk(q)[None])[0]
-    assert np.linalg.norm(tip - m[:3, 3]) < 1e-6
+    assert np.linalg.norm(tip - m[:3, 3]) < 1e-3  # a micrometre: IK puts a length within the wire tolerance on its limit
     backbone = transform_points(doc.robot_to_ras, doc.robot.backbone(np.asarray(q), step=0.05))
     pts = model_points("VCPP robot")
     d, _ = cKDTree(backbone).query(pts)
     assert d.max() <= 1.2 + 0.05 and d.min() >= 0.8 - 0.05  # every surface point on one of the two tubes
     near_tip, _ = cKDTree(pts).query(backbone[-1])
-    assert near_tip <= 0.8 + 0.05  # and the model reaches the tip
+    assert near_tip <= (0.8 if doc.robot.lengths(q)[1] > 1e-6 else 1.2) + 0.05  # and the model reaches the tip
     return np.asarray(q)
 
 
@@ -221,7 +221,9 @@ def test_the_module_clicked_through_the_whole_workflow(gui, tmp_path):
         ui.waypointSlider.value = k
         si.process_events()
         pts = model_points("VCPP aspiration tube")
-        assert np.min(np.linalg.norm(pts - doc.tip_ras[k], axis=1)) <= 0.8 + 0.05
+        # the tube that ends at the tip: the inner one, or the outer where the inner is drawn in (l2 = 0)
+        tip_tube = 0.8 if doc.robot.lengths(doc.q[k])[1] > 1e-6 else 1.2
+        assert np.min(np.linalg.norm(pts - doc.tip_ras[k], axis=1)) <= tip_tube + 0.05
     quiet(si)
 
     # 6. execute against a real controller process: progress, the robot moving in the scene, STOP

@@ -66,6 +66,7 @@ set(VCPP_LOGIC_SCRIPTS
   vcpp/planning/planner.py
   vcpp/planning/registry.py
   vcpp/planning/suction.py
+  vcpp/planning/sweeps.py
   vcpp/planning/tour.py
   vcpp/planning/wavefront.py
   vcpp/planning/workspace.py

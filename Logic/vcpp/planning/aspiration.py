@@ -14,21 +14,27 @@ move at a time instead of choosing stops and ordering them afterwards:
 * **Each step** considers the direct moves from the current configuration to the reachable voxel
   centres within ``jump_mm`` whose tip stays inside the margin-shrunk volume all the way (the
   margin is the surgeon's distance from the wall, for the suction as much as for the tip) and
-  that pass the motion check, and takes the one that sweeps the most still-unswept voxels;
-  among those within ``NEAR_BEST`` of the best, the fastest at the velocity limits (rotations are
-  what takes the time). This is greedy maximum coverage with the path as the constraint: each
+  that pass the motion check, and takes the one that sweeps the most still-unswept voxels per
+  second at the velocity limits (rotations are what takes the time: the best by count alone
+  made plans 12-16 % slower on case7 and case3 at 2 mm for the same coverage). This is greedy
+  maximum coverage with the path as the constraint: each
   waypoint is one set, the swept tube of the move into it. Candidates are ranked first by the
   unswept voxels around their end (what the move sweeps at least), then by the sum along the move
   (more than it sweeps), and only the best ``EXACT_CANDIDATES`` are counted exactly: a step costs
   milliseconds.
 * **Relocation, in VCPP's order.** When no move sweeps ``MIN_GAIN`` voxels, the tip goes to the
-  reachable voxel whose suction ball holds the most unswept voxels in the innermost of VCPP's
-  shells around the start that still has any (the nearer one on ties): the wavefront decides
+  reachable voxel whose suction ball holds the most unswept voxels per second of the move to it, in
+  the innermost of VCPP's shells around the start that still has any: the wavefront decides
   where the path goes next; the moves decide how. (Counting the target shell by shell for the
   moves too cost 1.7-1.8x the waypoints with the ten shells, measured on the shipped cases: the
   shells are the paper's device for keeping moves short, which the jump limit does here.)
 * **The tail.** The path ends when at most ``LEAVE_FRACTION`` (0.5 %) of the hematoma's voxels of
   the target are left: the last ones would each need a stop of their own.
+* **The coordinated sweep first.** Before the greedy path, the passes of :mod:`.sweeps` (parallel
+  to the axis at full speed, cylinder by cylinder) sweep 61-86 % of the target on the shipped
+  cases; the greedy path starts where they end and sweeps what they leave. Measured against the
+  greedy path alone (the moves' time, case2-case7): 2-15 % faster at 2 mm (case6 4 % slower), within
+  -6 to +5 % at 3 mm, and planned in about half the time (the greedy steps are the planner's cost).
 * **Joining.** Every waypoint whose two neighbours can be joined by one direct move (inside the
   margin, within the jump limit, passing the motion check) without losing a swept target voxel is
   dropped.
@@ -51,6 +57,7 @@ from ..robot.entry import transform_points
 from .metrics import moves_keep_margin, tip_path_points
 from .interface import Candidates, Stops
 from .suction import SuctionGrid
+from .sweeps import sweep_path
 from .wavefront import shell_width_mm
 from .workspace import Workspace, motion_instants
 
@@ -65,10 +72,10 @@ LEAVE_FRACTION = 0.005
 NEAR_END_CANDIDATES = 300
 #: ... of which this many, ranked by the unswept voxels along the move, are counted exactly.
 EXACT_CANDIDATES = 50
-#: A move whose gain is at least this share of the step's best may be taken for being faster.
-NEAR_BEST = 0.9
 #: A step that would sweep fewer new target voxels than this relocates instead.
 MIN_GAIN = 4
+#: Moves are ranked by clot per second; a move shorter than this (s) counts as this long.
+MIN_MOVE_S = 0.5
 
 
 def move_tips(ws: Workspace, qa: np.ndarray, qb: np.ndarray) -> np.ndarray:
@@ -113,13 +120,18 @@ def move_gains(ws: Workspace, cover: SuctionGrid, need: np.ndarray, qa: np.ndarr
 
 
 def grow_path(ws: Workspace, cover: SuctionGrid, cand: Candidates, target: np.ndarray, leave: int, width: float,
-              params: PlannerParams, extra: np.ndarray | None = None) -> tuple[np.ndarray, int]:
+              params: PlannerParams, extra: np.ndarray | None = None, start: np.ndarray | None = None,
+              swept: np.ndarray | None = None) -> tuple[np.ndarray, int]:
     """The grown path (see the module docstring): waypoint configurations (n, 3), the first the start,
     and how many of its steps were relocations. ``target``: padded flat voxel indices, the path ends
     when at most ``leave`` of them are unswept; ``extra``: voxels that count in a move's gain too,
-    but not in that end; ``width``: the VCPP shell width (mm)."""
+    but not in that end; ``width``: the VCPP shell width (mm). ``start``: the configuration to grow
+    from (default: the plan's start) and ``swept``: voxels swept before it (the coordinated sweep's)."""
     robot = ws.robot
-    cur = np.asarray(cand.start_q, float) if cand.start_q is not None else cand.q[cand.start]
+    if start is not None:
+        cur = np.asarray(start, float)
+    else:
+        cur = np.asarray(cand.start_q, float) if cand.start_q is not None else cand.q[cand.start]
     start_tip = transform_points(ws.robot_to_ras, robot.fk(cur[None]))[0]
     is_target = np.zeros(cover.size, bool)
     is_target[target] = True
@@ -139,6 +151,8 @@ def grow_path(ws: Workspace, cover: SuctionGrid, cand: Candidates, target: np.nd
                             params.shells - 1)
     on_axis = cand.on_axis
     left = len(target) - sweep(cover.swept_by(start_tip[None]))
+    if swept is not None and len(swept):
+        left -= sweep(np.asarray(swept, np.int64))
     path, relocations = [cur], 0
     while left > leave:
         tip = transform_points(ws.robot_to_ras, robot.fk(cur[None]))[0]
@@ -158,8 +172,9 @@ def grow_path(ws: Workspace, cover: SuctionGrid, cand: Candidates, target: np.nd
             gain = move_gains(ws, cover, need, cur, qb)
             if gain.max() >= MIN_GAIN:
                 t = robot.move_time(np.broadcast_to(cur, qb.shape), qb)
-                good = np.nonzero(gain >= NEAR_BEST * gain.max())[0]
-                tries = list(good[np.argsort(t[good], kind="stable")]) + list(np.argsort(-gain, kind="stable")[:10])
+                # the most clot per second of motion (a move's time is mostly its rotation)
+                rate = np.where(gain >= MIN_GAIN, gain / np.maximum(t, MIN_MOVE_S), -1.0)
+                tries = list(np.argsort(-rate, kind="stable")[:10])
                 for k in tries:
                     if gain[k] >= MIN_GAIN and ws.motions_valid(cur[None], qb[k][None])[0]:
                         nxt = qb[k]
@@ -170,11 +185,12 @@ def grow_path(ws: Workspace, cover: SuctionGrid, cand: Candidates, target: np.nd
             here = density[cand_flat]
             if here.max() < 1:
                 break
-            # the innermost shell with something left, there the fullest ball (the nearest on ties)
+            # the innermost shell with something left, there the ball with the most clot per second of
+            # the move to it
             worth = here >= min(MIN_GAIN, here.max())
             here = np.where(worth & (cand_shell == cand_shell[worth].min()), here, 0)
-            best = np.nonzero(here >= NEAR_BEST * here.max())[0]
-            k = int(best[np.argmin(dist[best])])
+            t = robot.move_time(np.broadcast_to(cur, cand.q.shape), cand.q)
+            k = int(np.argmax(here / np.maximum(t, MIN_MOVE_S)))
             nxt = cand.q[k].copy()
             if on_axis[k]:
                 nxt[2] = cur[2]
@@ -183,6 +199,15 @@ def grow_path(ws: Workspace, cover: SuctionGrid, cand: Candidates, target: np.nd
         cur = nxt
         path.append(cur)
     return np.array(path), relocations
+
+
+def sweep_swept(ws: Workspace, cover: SuctionGrid, q: np.ndarray) -> np.ndarray:
+    """The voxels (padded flat) the moves of ``q`` sweep with suction on (the tip inside the margin)."""
+    if len(q) < 2:
+        return np.zeros(0, np.int64)
+    keeps = moves_keep_margin(ws, q[:-1], q[1:])
+    parts = [cover.swept_by(move_tips(ws, q[i], q[i + 1])) for i in np.nonzero(keeps)[0]]
+    return np.unique(np.concatenate(parts)) if parts else np.zeros(0, np.int64)
 
 
 def move_covers(ws: Workspace, cover: SuctionGrid, q: np.ndarray, tips: np.ndarray, jump_mm: float) -> list[np.ndarray]:
@@ -259,6 +284,20 @@ class AspirationPlanner:
     name = "aspiration"
     dwells = False  # the path sweeps while it moves: a stop buys nothing
 
+    def _path(self, ws, cover, cand, target, leave, width, params, extra, sweep: bool):
+        """One candidate path: its stops' configurations, how many of them are the coordinated sweep's,
+        the greedy path's length and its relocations."""
+        passes = sweep_path(ws, cand, cand.aspiration_radius_mm) if sweep else np.zeros((0, 3))
+        grown, relocations = grow_path(ws, cover, cand, target, leave, width, params, extra,
+                                       start=passes[-1] if len(passes) else None,
+                                       swept=sweep_swept(ws, cover, passes))
+        q = prune_waypoints(ws, cover, grown, target, params.jump_mm)
+        if len(passes):
+            q = np.vstack([passes, q[1:]])  # the greedy path grew from the sweep's last waypoint
+        elif cand.start_q is not None:  # the plan puts the robot's configuration first itself
+            q = q[1:] if len(q) > 1 else q
+        return q, len(passes), len(grown), relocations
+
     def plan_stops(self, ws: Workspace, cand: Candidates, params: PlannerParams) -> Stops:
         cover = SuctionGrid(ws.hematoma, cand.aspiration_radius_mm)
         target = cover.covered(cover.voxels_of(cand.tips_ras))
@@ -270,13 +309,14 @@ class AspirationPlanner:
         near[tuple(cover.voxels_of(cand.tips_ras).T)] = True
         near = ndimage.binary_dilation(near, np.ones((3, 3, 3), bool)) & ws.tips.mask
         extra = np.setdiff1d(cover.covered(np.argwhere(near)), target, assume_unique=True)
-        grown, relocations = grow_path(ws, cover, cand, target, leave, width, params, extra)
-        q = prune_waypoints(ws, cover, grown, target, params.jump_mm)
-        if cand.start_q is not None:  # the plan puts the robot's configuration first itself
-            q = q[1:] if len(q) > 1 else q
+        # the coordinated sweep (passes at full speed), then greedy moves for what it left
+        q, n_pass, grown, relocations = self._path(ws, cover, cand, target, leave, width, params, extra, True)
         tips = transform_points(ws.robot_to_ras, ws.robot.fk(q))
         ijk = np.clip(cover.nearest(tips), 0, np.array(ws.hematoma.shape) - 1)
-        notes = [f"aspiration planner: a path of {len(grown)} waypoints ({relocations} of them relocations) sweeps "
+        direct = np.zeros(max(len(q) - 1, 0), bool)
+        direct[:max(n_pass - 1, 0)] = True  # a pass is long by design; every move is still motion-checked
+        how = (f"a coordinated sweep of {n_pass // 2} passes, then a path" if n_pass else "a path")
+        notes = [f"aspiration planner: {how} of {grown} waypoints ({relocations} of them relocations) sweeps "
                  f"the {len(target)} voxels within {cand.aspiration_radius_mm:g} mm of a reachable tip but for at most "
                  f"{leave}; {len(q)} waypoints after joining"]
-        return Stops(q, tips, ijk, direct=np.zeros(max(len(q) - 1, 0), bool), shell_width_mm=width, notes=notes)
+        return Stops(q, tips, ijk, direct=direct, shell_width_mm=width, notes=notes)
