@@ -27,8 +27,7 @@ def plan_document(result: PlanResult) -> PlanDocument:
     """The plan document (``plan.json``) of a result."""
     p = result.plan
     ws = result.prepared.workspace
-    voxel = np.asarray(p.voxel, np.int64).reshape(-1, 3).copy()
-    voxel[~p.visit_mask] = -1
+    voxel = np.asarray(p.voxel, np.int64).reshape(-1, 3)  # the plan's rows already say -1 where no voxel is visited
     return PlanDocument(
         request=result.request, robot=ws.robot, robot_to_ras=ws.robot_to_ras, kind=list(p.kind),
         q=np.asarray(p.q, float).reshape(-1, 3), tip_ras=np.asarray(p.tip_ras, float).reshape(-1, 3), voxel=voxel,
@@ -55,11 +54,11 @@ def waypoints_csv(result: PlanResult) -> str:
     """The waypoints as CSV text: index, kind, q (mm, mm, rad), tip (RAS mm), planning-grid voxel."""
     p = result.plan
     header = "index,kind,beta1_mm,beta2_mm,alpha_rad,tip_r_mm,tip_a_mm,tip_s_mm,voxel_i,voxel_j,voxel_k,suction\n"
-    visit = p.visit_mask if len(p) else np.zeros(0, bool)
+    visit = p.visit_mask
     rows = []
     suction = result.suction if result.suction is not None else np.ones(len(p), bool)
     for i, (k, q, t, v, vis) in enumerate(zip(p.kind, p.q.tolist(), p.tip_ras.tolist(), p.voxel.tolist(), visit.tolist())):
-        vox = "%d,%d,%d" % tuple(v) if (vis and k != "via") else ",,"
+        vox = "%d,%d,%d" % tuple(v) if vis else ",,"
         rows.append("%d,%s,%.6f,%.6f,%.6f,%.4f,%.4f,%.4f,%s,%s\n" % (i, k, *q, *t, vox, "on" if suction[i] else "off"))
     return header + "".join(rows)
 

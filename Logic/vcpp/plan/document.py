@@ -190,6 +190,15 @@ class PlanRequest:
             raise VCPPError(f"the plan's inputs are incomplete ({exc})") from None
 
 
+def visit_mask(kind: list[str], voxel: np.ndarray) -> np.ndarray:
+    """The one rule of which waypoints visit a voxel, for the planner's plan and the document alike:
+    a voxel index (``-1`` rows visit none: vias, a start configuration given by the user) on a
+    waypoint that is not a via."""
+    if not len(kind):
+        return np.zeros(0, bool)
+    return (np.asarray(voxel)[:, 0] >= 0) & np.array([k != "via" for k in kind], bool)
+
+
 @dataclass
 class PlanDocument:
     """A plan as written to and read from ``plan.json`` (see the module docstring for frames).
@@ -232,8 +241,8 @@ class PlanDocument:
 
     @property
     def visit_mask(self) -> np.ndarray:
-        """Waypoints that visit a voxel of the planning grid."""
-        return self.voxel[:, 0] >= 0 if len(self) else np.zeros(0, bool)
+        """Waypoints that visit a voxel of the planning grid (:func:`visit_mask`)."""
+        return visit_mask(self.kind, self.voxel)
 
     def visited_voxels(self) -> np.ndarray:
         """(m, 3) planning-grid indices of the visited voxels, in visiting order."""
@@ -265,7 +274,7 @@ class PlanDocument:
         out = []
         for i, k in enumerate(self.kind):
             w = {"index": i, "kind": k, "q": qs[i], "tip_ras": tips[i]}
-            if visit[i] and k != "via":
+            if visit[i]:
                 w["voxel"] = vox[i]
             if self.swept is not None:
                 w["swept"] = round(float(self.swept[i]), 6)
@@ -290,7 +299,7 @@ class PlanDocument:
             q, t = qs[i], tips[i]
             row = (f'  {{"index": {i}, "kind": "{k}", "q": [{q[0]!r}, {q[1]!r}, {q[2]!r}], '
                    f'"tip_ras": [{t[0]!r}, {t[1]!r}, {t[2]!r}]')
-            if visit[i] and k != "via":
+            if visit[i]:
                 v = vox[i]
                 row += f', "voxel": [{v[0]}, {v[1]}, {v[2]}]'
             if swept is not None:

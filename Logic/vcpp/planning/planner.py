@@ -23,7 +23,7 @@ import numpy as np
 
 from .. import defaults
 from ..errors import VCPPError
-from ..plan.document import PlannerParams
+from ..plan.document import PlannerParams, visit_mask
 from ..robot.entry import transform_points
 from .interface import Candidates
 from .registry import get_planner
@@ -32,11 +32,13 @@ from .workspace import Reachability, Workspace
 
 @dataclass
 class Plan:
-    """An ordered motion plan.
+    """An ordered motion plan: the waypoints exactly as the plan document keeps them
+    (:class:`vcpp.plan.document.PlanDocument`), with what the planner knows besides.
 
     ``kind[i]`` is ``start``, ``visit``, ``via`` or ``final``; ``q[i]`` the
     configuration (beta1 mm, beta2 mm, alpha rad); ``tip_ras[i]`` its tip (RAS
-    mm); ``voxel[i]`` the tip-volume voxel index (``-1`` for vias).
+    mm); ``voxel[i]`` the tip-volume voxel index (``-1`` rows for waypoints that visit none: vias,
+    a start configuration given by the user).
     """
 
     kind: list[str]
@@ -56,8 +58,8 @@ class Plan:
 
     @property
     def visit_mask(self) -> np.ndarray:
-        """Waypoints that visit a voxel (not vias, not a start configuration given by the user)."""
-        return np.array([k != "via" for k in self.kind], dtype=bool) & (self.voxel[:, 0] >= 0 if len(self.kind) else True)
+        """Waypoints that visit a voxel: the document's one rule (:func:`vcpp.plan.document.visit_mask`)."""
+        return visit_mask(self.kind, self.voxel)
 
 
 def nearest(points: np.ndarray, point: np.ndarray) -> int:

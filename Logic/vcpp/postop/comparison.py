@@ -191,7 +191,7 @@ def compare(pre: str | os.PathLike | LoadedVolume, post: str | os.PathLike | Str
     coverage = None
     if plan is not None:
         planned = np.zeros(grid.shape, bool)
-        tips = plan.tip_ras[plan.visit_mask & np.array([k != "via" for k in plan.kind], bool)]
+        tips = plan.tip_ras[plan.visit_mask]
         if len(tips):
             ijk = np.rint(grid.ras_to_ijk_points(tips)).astype(int)
             planned[tuple(ijk.T)] = True
