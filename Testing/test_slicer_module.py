@@ -26,6 +26,7 @@ pytest.importorskip("PySide6.QtWidgets", reason="Qt's system libraries (libEGL, 
 slicer = pytest.importorskip("slicer")
 
 from conftest import PHANTOMS, Controller  # noqa: E402
+from test_whole_clot import two_spheres  # noqa: E402,F401  (the fixture)
 
 pytestmark = pytest.mark.xdist_group("slicer_module")  # one Qt application, one stand-in per worker
 
@@ -304,3 +305,63 @@ def test_the_modules_self_test_passes_in_the_stand_in(gui):
     slicer.selfTests["VCPPModule"]()
     assert ("delay", "VCPP self-test passed") in si.dialogs
     quiet(si)
+
+
+def test_a_trajectory_set_suggested_kept_in_the_scene_and_chosen(gui, two_spheres, tmp_path):
+    """Two balls one trajectory cannot both reach: the panel suggests a set of two through the one burr
+    hole; each becomes a named line and a plan in the scene; the table's figures are the set file's,
+    and they add up to the whole clot (a voxel is a microlitre here)."""
+    from vcpp.plan.document import load_plan
+    from vcpp.volume.io import SegmentOut, read_structure, write_segmentation
+
+    si, mod, w, panel, descriptor = gui
+    ui, p = w.ui, w._parameterNode
+    path, entry, target, near_ras, far_ras = two_spheres
+    st = read_structure(path)  # the labelmap, written as a Slicer segmentation to load it as a user would
+    seg_path = tmp_path / "two_balls.seg.nrrd"
+    write_segmentation(seg_path, st.data.ijk_to_ras, [SegmentOut("Hematoma", st.data.data > 0)])
+    seg = slicer.util.loadSegmentation(str(seg_path))
+    line = slicer.mrmlScene.AddNewNodeByClass("vtkMRMLMarkupsLineNode", "Two balls line")
+    line.AddControlPoint(*entry)
+    line.AddControlPoint(*target)
+    pick(ui.segmentationSelector, seg.GetName())
+    pick(ui.trajectorySelector, "Two balls line")
+    ui.marginSpinBox.value = 2.0
+    choose(ui.plannerComboBox, "aspiration")
+    ui.setTrajectoriesSpinBox.value = 2
+    ui.setConeSpinBox.value = 35.0
+    si.process_events()
+    assert (p.margin, p.setTrajectories, p.setCone) == (2.0, 2, 35.0)
+    click(si, ui.suggestSetButton)
+    quiet(si)
+    folder = Path(w._set[0]["folder"])
+    s = json.loads((folder / "plan_set.json").read_text())
+    assert ui.setTable.rowCount == len(s["trajectories"]) == 2
+    total = (len(near_ras) + len(far_ras)) / 1000
+    assert float(re.search(r"whole clot ([\d.]+) ml", ui.statusLabel.text).group(1)) == pytest.approx(total, abs=0.051)
+    for r, t in enumerate(s["trajectories"]):
+        assert float(ui.setTable.item(r, 2).text()) == pytest.approx(t["added_removed_ml"], abs=0.005)
+        assert float(ui.setTable.item(r, 3).text()) == pytest.approx(s["by_count"][r]["residual_ml"], abs=0.005)
+        node = slicer.mrmlScene.GetFirstNodeByName(f"VCPP set trajectory {r + 1}")
+        assert np.allclose(node.GetNthControlPointPositionWorld(0), t["entry_ras"], atol=1e-6)
+        assert np.allclose(node.GetNthControlPointPositionWorld(1), t["target_ras"], atol=1e-6)
+    # what the two add is what the set removes, and the second pass takes from the far ball
+    adds = [float(ui.setTable.item(r, 2).text()) for r in range(2)]
+    assert sum(adds) == pytest.approx(total - s["residual_ml"], abs=0.01)
+    assert float(ui.setTable.item(1, 3).text()) < float(ui.setTable.item(0, 3).text())
+    # a row chosen: its line, its plan (what Execute sends), the plan the one on disk
+    from PySide6.QtCore import Qt
+    from PySide6.QtTest import QTest
+
+    item = ui.setTable.item(1, 0)
+    QTest.mouseClick(ui.setTable.viewport(), Qt.MouseButton.LeftButton, pos=ui.setTable.visualItemRect(item).center())
+    si.process_events()
+    quiet(si)
+    assert p.trajectory is slicer.mrmlScene.GetFirstNodeByName("VCPP set trajectory 2")
+    assert p.plan is slicer.mrmlScene.GetFirstNodeByName("VCPP set trajectory 2 plan")
+    assert ui.planSelector.currentNode() is p.plan
+    stored = json.loads(p.plan.GetText())
+    on_disk = load_plan(folder / s["trajectories"][1]["plan"])
+    assert len(stored["waypoints"]) == len(on_disk) > 0
+    panel.resize(460, panel.sizeHint.height())
+    assert panel.grab().save(str(pictures_dir(tmp_path) / "panel-trajectory-set.png"))

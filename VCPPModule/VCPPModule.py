@@ -89,6 +89,9 @@ class VCPPParameterNode:
     weightBeta2: Annotated[float, WithinRange(0.0, 1.0)] = defaults.WEIGHTS[1]
     weightAlpha: Annotated[float, WithinRange(0.0, 1.0)] = defaults.WEIGHTS[2]
     seed: int = defaults.SEED
+    setTrajectories: Annotated[int, WithinRange(1, 5)] = 3
+    setBurrHoles: Annotated[int, WithinRange(1, 3)] = 1
+    setCone: Annotated[float, WithinRange(5.0, 60.0)] = 30.0
     host: str = defaults.HOST
     port: Annotated[int, WithinRange(1, 65535)] = defaults.PORT
     protocol: Annotated[str, Choice(["auto", "stream", "brp"])] = "auto"
@@ -124,6 +127,9 @@ class VCPPModuleWidget(ScriptedLoadableModuleWidget, VTKObservationMixin):
         self.ui.suggestButton.connect("clicked(bool)", self.onSuggest)
         self.ui.suggestTable.connect("cellClicked(int,int)", self.onSuggestionClicked)
         self._suggestions = []
+        self.ui.suggestSetButton.connect("clicked(bool)", self.onSuggestSet)
+        self.ui.setTable.connect("cellClicked(int,int)", self.onSetRowClicked)
+        self._set = []  # the scene nodes of the suggested set, one dict per trajectory
         self.ui.planButton.connect("clicked(bool)", self.onPlan)
         self.ui.executeButton.connect("clicked(bool)", self.onExecute)
         self.ui.stopButton.connect("clicked(bool)", self.onStop)
@@ -202,6 +208,24 @@ class VCPPModuleWidget(ScriptedLoadableModuleWidget, VTKObservationMixin):
     def onSuggestionClicked(self, row: int, column: int) -> None:
         if 0 <= row < len(self._suggestions):
             self._run("set the trajectory", lambda: self.logic.applySuggestion(self._parameterNode, self._suggestions[row]))
+
+    def onSuggestSet(self) -> None:
+        out = self._run("suggest a trajectory set", lambda: self.logic.suggestTrajectorySet(self._parameterNode,
+                                                                                            self._segment_id()))
+        if out:
+            self._set, outcome = out
+            t = self.ui.setTable
+            t.setRowCount(len(self._set))
+            for r, row in enumerate(self._set):
+                for c, text in enumerate((str(r + 1), str(row["burr_hole"]), f"{row['added_removed_ml']:.2f}",
+                                          f"{row['residual_after_ml']:.2f}", _mm(row["tissue_path_mm"]))):
+                    t.setItem(r, c, qt.QTableWidgetItem(text))
+            self.ui.statusLabel.text = (f"{len(self._set)} trajectories through {outcome['burr_holes']} burr "
+                                        f"hole(s): {outcome['verdict']}")
+
+    def onSetRowClicked(self, row: int, column: int) -> None:
+        if 0 <= row < len(self._set):
+            self._run("choose the trajectory", lambda: self.logic.chooseSetMember(self._parameterNode, self._set[row]))
 
     def onPlan(self) -> None:
         res = self._run("plan", lambda: self.logic.plan(self._parameterNode, self._segment_id()))
@@ -285,6 +309,10 @@ class VCPPModuleWidget(ScriptedLoadableModuleWidget, VTKObservationMixin):
                                         f"{rr.message}")
 
 
+def _mm(value) -> str:
+    return "-" if value is None else f"{value:.0f}"
+
+
 class VCPPModuleLogic(ScriptedLoadableModuleLogic):
     """Converts MRML to the vcpp package's types and back; no planning logic and no dialogs of its
     own. Results live in the scene: the plan document in a text node the parameter node refers to,
@@ -305,10 +333,10 @@ class VCPPModuleLogic(ScriptedLoadableModuleLogic):
                            target_ras=tuple(target), robot=robot, voxel_size=p.voxelSize, margin_mm=p.margin,
                            aspiration_radius_mm=p.aspirationRadius, params=params)
 
-    def _hematoma(self, p, segment_id):
+    def _hematoma(self, p, segment_id, component: str = "largest"):
         from VCPPModuleLib import mrml
 
-        return mrml.segment_to_hematoma(p.segmentation, segment_id, p.voxelSize)
+        return mrml.segment_to_hematoma(p.segmentation, segment_id, p.voxelSize, component)
 
     @staticmethod
     def statusText(metrics: dict) -> str:
@@ -358,6 +386,47 @@ class VCPPModuleLogic(ScriptedLoadableModuleLogic):
         result = search(req, req.target_ras, None, cone_deg, candidates, list(SIMULATION_SET),
                         hematoma=self._hematoma(p, segment_id))
         return [c.row(result.hematoma_ml) for c in result.best[:best]]
+
+    def suggestTrajectorySet(self, p, segment_id):
+        """Choose and plan up to ``p.setTrajectories`` trajectories (vcpp.trajectory_set, every piece of the
+        clot eligible); the set is written to Slicer's temporary folder (``vcpp execute`` runs it from
+        there) and kept in the scene: per trajectory a named line, its plan and its path. Returns one dict
+        per trajectory (the plan set's fields, its nodes, the residual with it and the earlier ones) and
+        the set's outcome (the whole-clot verdict, the burr holes)."""
+        import time
+
+        from VCPPModuleLib import mrml
+        from vcpp.measures import verdict_line
+        from vcpp.plan.plan_set import load_plan_set
+        from vcpp.trajectory_set import plan_trajectory_set
+
+        req = self._request(p)
+        out = os.path.join(slicer.app.temporaryPath, "VCPP", f"set-{time.strftime('%Y%m%d-%H%M%S')}")
+        plan_trajectory_set(req, out, p.setTrajectories, p.setBurrHoles, p.setCone,
+                            hematoma=self._hematoma(p, segment_id, "all"))
+        pset, docs = load_plan_set(os.path.join(out, "plan_set.json"))
+        rows = []
+        for k, (t, doc, by) in enumerate(zip(pset.trajectories, docs, pset.by_count)):
+            name = f"VCPP set trajectory {k + 1}"
+            line = mrml.get_or_add(slicer.mrmlScene, "vtkMRMLMarkupsLineNode", name)
+            line.RemoveAllControlPoints()
+            line.AddControlPoint(*t.entry_ras)
+            line.AddControlPoint(*t.target_ras)
+            mrml.set_curve(mrml.get_or_add(slicer.mrmlScene, "vtkMRMLMarkupsCurveNode", f"{name} path"), doc.tip_ras)
+            plan = mrml.get_or_add(slicer.mrmlScene, "vtkMRMLTextNode", f"{name} plan")
+            mrml.store_plan(plan, doc)
+            rows.append({"line": line, "plan": plan, "tube": t.tube, "burr_hole": t.burr_hole,
+                         "added_removed_ml": t.added_removed_ml, "residual_after_ml": by["residual_ml"],
+                         "tissue_path_mm": t.risk.get("tissue_path_mm"), "folder": out})
+        metrics = dict(pset.outcome, margin_mm=p.margin, aspiration_radius_mm=p.aspirationRadius)
+        return rows, {"verdict": verdict_line(metrics), "burr_holes": pset.holes, "folder": out}
+
+    def chooseSetMember(self, p, row: dict) -> None:
+        """Make one trajectory of the set the current one: its line, its tube and its plan (to execute)."""
+        p.trajectory = row["line"]
+        if row["tube"]:
+            p.tube = row["tube"]
+        p.plan = row["plan"]
 
     def applySuggestion(self, p, row: dict) -> None:
         """Set the trajectory line to a suggested (entry, target) and the tube to its tube."""
