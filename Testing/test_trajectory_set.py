@@ -127,3 +127,36 @@ def test_a_set_with_a_missing_or_foreign_plan_is_refused_before_any_move(two_bal
     r = subprocess.run([sys.executable, "-m", "vcpp", "execute", str(foreign / "plan_set.json"), "--port", str(ctl.port),
                         "--yes"], capture_output=True, text=True, timeout=60)
     assert r.returncode == 2 and "different robots" in r.stderr and not ctl.events("reached")
+
+
+def test_replanning_a_set_takes_the_trajectory_the_robot_is_on(two_ball_set, controller, tmp_path):
+    """After a set ran, `vcpp replan plan_set.json` re-plans with the set's last trajectory the journals
+    say the robot ran, from where its journal leaves the robot (the last waypoint of that plan)."""
+    import shutil
+
+    from vcpp.plan.document import load_plan
+    from vcpp.postop.aspiration import aspirate, tip_path_ras, write_scan
+    from vcpp.volume.io import load_hematoma
+
+    path, entry, out, s, *_ = two_ball_set
+    mine = tmp_path / "set"
+    shutil.copytree(out, mine, ignore=shutil.ignore_patterns("journal_*"))
+    ctl = controller("--time-scale", "0")
+    r = subprocess.run([sys.executable, "-m", "vcpp", "execute", str(mine / "plan_set.json"), "--port", str(ctl.port),
+                        "--quiet", "--yes"], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stdout + r.stderr
+    # the new CT: what the first trajectory's path cleared (2 mm about it), nothing of the second's
+    first = load_plan(mine / "trajectory_1" / "plan.json")
+    pre = load_hematoma(str(path), voxel_size=1.0, component="all").clot
+    post = aspirate(pre, tip_path_ras(first, len(first) - 1), 2.0)
+    scan = tmp_path / "post.seg.nrrd"
+    write_scan(scan, post, oblique=False)
+    rp = subprocess.run([sys.executable, "-m", "vcpp", "replan", "--plan", str(mine / "plan_set.json"), "--post",
+                         str(scan), "--out", str(tmp_path / "replan")], capture_output=True, text=True, timeout=120)
+    assert rp.returncode == 0, rp.stdout + rp.stderr
+    assert "trajectory 2 of the set's 2" in rp.stdout
+    second = load_plan(mine / "trajectory_2" / "plan.json")
+    re = load_plan(tmp_path / "replan" / "replan_plan.json")  # the second ball is not all gone: a re-plan
+    assert np.allclose(re.q[0], second.q[-1], atol=1e-6)  # from where the second trajectory left the robot
+    assert np.allclose(re.robot_to_ras, second.robot_to_ras)  # the second trajectory's registration
+    assert not np.allclose(re.robot_to_ras, first.robot_to_ras)  # (the first's is another: re-angled)

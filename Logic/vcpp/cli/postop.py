@@ -48,13 +48,26 @@ def cmd_simulate(args) -> int:
 
 def cmd_replan(args) -> int:
     from ..outputs.files import write_outputs
+    from ..link.set_execution import current_member
     from ..plan.document import load_plan
+    from ..plan.plan_set import is_plan_set, load_plan_set
     from ..planning.pipeline import warm_up
     from ..postop.replan import current_q_from_journal, replan
 
-    doc = load_plan(args.plan)
     if args.q is not None and args.journal:
         raise VCPPError("give either --journal or --q, not both")
+    if is_plan_set(args.plan):
+        # a set: the robot is on the last plan whose journal says it moved; that plan's trajectory,
+        # tube and registration are the re-plan's
+        k, n, journal = current_member(args.plan)
+        pset, plans = load_plan_set(args.plan)
+        doc = plans[k - 1]
+        if args.q is None and not args.journal and journal is not None:
+            args.journal = str(journal)
+        print(f"re-planning with trajectory {k} of the set's {n} (the last its journals say the robot ran); "
+              f"the set's later trajectories are not changed: plan a new set on the post-op scan for them")
+    else:
+        doc = load_plan(args.plan)
     if args.q is not None:
         q = np.array(args.q, float)
     elif args.journal:
@@ -127,8 +140,10 @@ def register(command) -> None:
 
     p = command("replan", "plan the residual hematoma from the robot's current configuration")
     p.add_argument("--post", required=True, help="post-operative segmentation")
-    p.add_argument("--plan", required=True, help="the original plan.json (entry frame, tube, parameters)")
-    p.add_argument("--journal", help="execution journal: the robot is at its last reached waypoint")
+    p.add_argument("--plan", required=True, help="the original plan.json (entry frame, tube, parameters), or the "
+                   "plan_set.json of a set (its journals say which trajectory the robot is on)")
+    p.add_argument("--journal", help="execution journal: the robot is at its last reached waypoint (a set: found "
+                   "beside it)")
     p.add_argument("--q", type=triple, help="the robot's configuration as --q=BETA1,BETA2,ALPHA (mm, mm, rad; write it "
                    "with = since the values are negative)")
     p.add_argument("--transform", help="registration POST RAS -> PRE RAS: a 4x4 matrix text file or an ITK .tfm/.txt")

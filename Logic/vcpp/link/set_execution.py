@@ -33,6 +33,20 @@ def journal_of(set_path: str | os.PathLike, k: int) -> Path:
     return Path(set_path).parent / f"journal_{k}.jsonl"
 
 
+def current_member(set_path: str | os.PathLike) -> tuple[int, int, Optional[Path]]:
+    """Which plan of the set the robot is on: the last one whose journal records a reached waypoint
+    (1-based), the number of plans, and that journal (None, and plan 1, before anything ran)."""
+    from ..plan.journal import read_journal
+
+    pset, plans = load_plan_set(set_path)
+    current, journal = 1, None
+    for k, doc in enumerate(plans, start=1):
+        path = journal_of(set_path, k)
+        if path.exists() and read_journal(path, doc.plan_id).reached:
+            current, journal = k, path
+    return current, len(plans), journal
+
+
 def run_plan_set(set_path: str | os.PathLike, host: str, port: int, resume: bool = False,
                  confirm: Optional[Callable[[int, int, str], bool]] = None,
                  make: Optional[Callable[..., PlanExecution]] = None, **execution_kw) -> SetReport:
