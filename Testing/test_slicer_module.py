@@ -365,3 +365,7 @@ def test_a_trajectory_set_suggested_kept_in_the_scene_and_chosen(gui, two_sphere
     assert len(stored["waypoints"]) == len(on_disk) > 0
     panel.resize(460, panel.sizeHint.height())
     assert panel.grab().save(str(pictures_dir(tmp_path) / "panel-trajectory-set.png"))
+    # another segmentation chosen: this one's set is no longer shown beside it
+    pick(ui.segmentationSelector, "None")
+    si.process_events()
+    assert ui.setTable.rowCount == 0 and w._set == []

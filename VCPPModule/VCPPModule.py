@@ -123,6 +123,8 @@ class VCPPModuleWidget(ScriptedLoadableModuleWidget, VTKObservationMixin):
                                                  self.ui.postSegmentSelector.setCurrentNode)
         self.ui.postSegmentationSelector.connect("currentNodeChanged(vtkMRMLNode*)",
                                                  self.ui.cavitySegmentSelector.setCurrentNode)
+        # results of another segmentation must not stay on show beside this one
+        self.ui.segmentationSelector.connect("currentNodeChanged(vtkMRMLNode*)", self.onSegmentationChanged)
         self.ui.surveyButton.connect("clicked(bool)", self.onSurvey)
         self.ui.suggestButton.connect("clicked(bool)", self.onSuggest)
         self.ui.suggestTable.connect("cellClicked(int,int)", self.onSuggestionClicked)
@@ -182,6 +184,11 @@ class VCPPModuleWidget(ScriptedLoadableModuleWidget, VTKObservationMixin):
                 return fn()
         except Exception:  # tryWithErrorDisplay has shown it
             return None
+
+    def onSegmentationChanged(self, node) -> None:
+        for table in (self.ui.tubeTable, self.ui.suggestTable, self.ui.setTable):
+            table.setRowCount(0)
+        self._suggestions, self._set = [], []
 
     def onSurvey(self) -> None:
         rows = self._run("compare the tubes", lambda: self.logic.surveyTubes(self._parameterNode, self._segment_id()))
