@@ -297,8 +297,8 @@ def test_cli_plan_both(tmp_path):
 def test_avoided_structure_is_respected_by_every_move_vias_included(tmp_path):
     from vcpp.volume.grid import VoxelGrid
 
-    """A vessel through the middle of case 3: no backbone point of any waypoint or any sampled
-    instant of any move comes within the clearance of it."""
+    """A vessel through the middle of case 3: fewer voxels are reachable, and no backbone point of any
+    waypoint or any sampled instant of any move comes within the clearance of it."""
     from vcpp.robot.entry import transform_points
 
     src = read_segmentation(PHANTOMS / "case3.seg.nrrd")
@@ -320,11 +320,15 @@ def test_avoided_structure_is_respected_by_every_move_vias_included(tmp_path):
     assert res.metrics["visits"] < free.metrics["visits"]
     from scipy.spatial import cKDTree
 
-    # independent check: distance to the vessel's voxels (boxes of the CT grid), by a KD-tree on their centres
+    # independent check: distance to the vessel's voxels (boxes of the CT grid), by a KD-tree on their centres,
+    # on the aspiration planner's plan: its moves are the long ones (passes along the axis, turns, relocations)
+    asp = run_plan(PlanRequest(str(path), tuple(e), tuple(t), segment="Hematoma", avoid=["Vessel"], clearance_mm=1.0,
+                               params=PlannerParams(planner="aspiration")))
+    ws = asp.prepared.workspace
     centres = VoxelGrid(vessel, src.ijk_to_ras).centers_ras()
     half_box = np.linalg.norm(np.linalg.norm(src.ijk_to_ras[:3, :3], axis=0)) / 2
     tree = cKDTree(centres)
-    q = res.plan.q
+    q = asp.plan.q
     qs, _ = ws.robot.sample_moves(q[:-1], q[1:], ws.motion_instants(q[:-1], q[1:]))
     nearest = np.inf
     for chunk in np.array_split(np.vstack([q, qs]), 40):

@@ -219,3 +219,36 @@ def test_a_plan_document_in_memory_runs_as_its_file_does(plan_file, controller, 
     assert_each_once_in_order(ctl, len(doc))
     start = json.loads((tmp_path / "j.jsonl").read_text().splitlines()[0])
     assert start["plan_id"] == doc.plan_id and "in memory" in start["plan"]
+
+
+def test_the_streaming_link_switches_the_suction_as_the_plan_says_across_a_dropped_connection(plan_file, controller):
+    """suction/1: the controller runs each move with the suction the plan's flag gives the waypoint it
+    moves into (off into sheathed vias), its log says so per waypoint; a new connection says the state
+    again before its first target (here the link drops every 150 messages)."""
+    from vcpp.plan.document import load_plan
+
+    doc = load_plan(plan_file)
+    assert doc.suction is not None and (~doc.suction[1:]).any() and doc.suction[1:].any()
+    ctl = controller("--time-scale", "0", "--drop-every", "150")
+    phases = []
+    rep = PlanExecution(plan_file, port=ctl.port, callback=lambda ev: phases.append(ev.message)
+                        if ev.kind == "phase" else None).run()
+    assert rep.outcome == "done" and rep.reconnects >= 2
+    reached = {e["index"]: e["suction"] for e in ctl.events("reached")}
+    assert sorted(reached) == list(range(len(doc)))
+    assert [reached[i] for i in range(1, len(doc))] == doc.suction[1:].tolist()
+    assert any("the link switches the suction" in m for m in phases)
+
+
+def test_a_plain_brp_robot_is_told_nothing_of_suction_and_the_operator_is(plan_file, controller):
+    from vcpp.plan.document import load_plan
+
+    doc = load_plan(plan_file)
+    ctl = controller("--time-scale", "0")
+    phases = []
+    rep = PlanExecution(plan_file, port=ctl.port, protocol="brp",
+                        callback=lambda ev: phases.append(ev.message) if ev.kind == "phase" else None).run()
+    assert rep.outcome == "done"
+    off = int((~doc.suction[1:]).sum())
+    assert any(f"{off} of {len(doc) - 1} moves are planned with suction off" in m and "console" in m for m in phases)
+    assert not any(e["device"].startswith("SUC_") for e in ctl.events("received") if "device" in e)

@@ -35,10 +35,7 @@ def cmd_execute(args) -> int:
         ex = PlanExecution(plan, args.host, args.port, journal=journal, resume=resume, window=args.window,
                            connect_timeout=args.timeout, callback=show, header_version=2 if args.igtl_v2 else 1,
                            protocol=args.protocol)
-        current[:] = [ex]
-        note = ex.suction_note()
-        if note and not args.quiet:
-            print(f"note: {note}", file=sys.stderr, flush=True)
+        current[:] = [ex]  # (what the link does with the plan's suction flags is said once it is negotiated)
         if interrupted:  # Ctrl-C came between two plans of a set: this one does not start
             ex.stop(emergency=args.emergency)
         return ex

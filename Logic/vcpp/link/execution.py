@@ -35,7 +35,7 @@ from .igtl import SensorMessage, StatusMessage, StringMessage, TransformMessage
 from ..plan.document import PlanDocument, load_plan
 from ..plan.journal import Journal
 from .sessions import BRPSession, StreamSession, _FinishedBefore
-from .protocol import (PHASES_WITH_STATUS, STATUS_OK, STREAM_CAPABILITY, Connection, ConnectionLost,
+from .protocol import (PHASES_WITH_STATUS, STATUS_OK, STREAM_CAPABILITY, SUCTION_CAPABILITY, Connection, ConnectionLost,
                        capabilities_query, command, current_status_query, position_query)
 
 PROTOCOLS = ("auto", "stream", "brp")
@@ -127,6 +127,7 @@ class PlanExecution(BRPSession, StreamSession):
         self.latencies: list[float] = []
         self.current_q: np.ndarray | None = None
         self.current_pose: np.ndarray | None = None
+        self.suction_carried = False  # the link switches the suction per move (set when the link is negotiated)
         self._busy = ""  # the last BUSY the controller answered (kept for the final message)
 
     # --------------------------------------------------------------- API --
@@ -166,17 +167,20 @@ class PlanExecution(BRPSession, StreamSession):
             cov = visits / self.voxels if self.voxels else 0.0
         return Progress(kind, reached=done, total=total, coverage=cov, **kw)
 
-    def suction_note(self) -> str:
-        """What the operator must know of the plan's suction flags: the link carries none of them (plain
-        BRP has no field for it, the streaming extension does not yet), so moves planned with suction
-        off run as they are and the suction is switched at the console."""
+    def suction_note(self, carried: bool = False) -> str:
+        """What the operator must know of the plan's suction flags: ``carried`` when the link switches
+        them (a streaming controller announcing suction/1), else plain BRP has no field for them and
+        moves planned with suction off run as they are, the suction switched at the console."""
         s = self.doc.suction
         if s is None or len(s) < 2 or s[1:].all():
             return ""
         off = np.nonzero(~s[1:])[0] + 1
-        return (f"{len(off)} of {len(s) - 1} moves are planned with suction off (relocations that leave the margin, "
-                f"sheathed vias; the first into waypoint {off[0]}): the robot link does not carry the suction flag, "
-                "so they run as they are; switch the suction off at the console for them (waypoints.csv lists them)")
+        planned = (f"{len(off)} of {len(s) - 1} moves are planned with suction off (relocations that leave the margin, "
+                   f"sheathed vias; the first into waypoint {off[0]})")
+        if carried:
+            return f"{planned}: the link switches the suction for them (the controller announced {SUCTION_CAPABILITY})"
+        return (f"{planned}: this robot link does not carry the suction flag, so they run as they are; switch the "
+                "suction off at the console for them (waypoints.csv lists them)")
 
     def run(self) -> ExecutionReport:
         """Execute synchronously (``start()`` runs this in a thread)."""
@@ -405,6 +409,7 @@ class PlanExecution(BRPSession, StreamSession):
         if st.device_name == "EMERGENCY":
             raise VCPPError("the robot's emergency stop is latched: check the patient and the robot, then clear it "
                             f"explicitly with 'vcpp clear-emergency --host {self.host} --port {self.port}'; nothing was sent")
+        self.suction_carried = STREAM_CAPABILITY in caps and SUCTION_CAPABILITY in caps and self.doc.suction is not None
         if STREAM_CAPABILITY in caps:
             self.mode = "stream"
         elif self.protocol == "stream":
@@ -413,6 +418,9 @@ class PlanExecution(BRPSession, StreamSession):
         else:
             self.mode = "brp"
         self._emit(self._progress("phase", message=f"protocol: {'streaming extension' if self.mode == 'stream' else 'plain BRP'}"))
+        note = self.suction_note(self.suction_carried)
+        if note:
+            self._emit(self._progress("phase", message=f"suction: {note}"))
         self._phase(conn, "START_UP")
         self._phase(conn, "PLANNING")
         if self.mode == "stream":

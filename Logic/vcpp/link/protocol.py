@@ -50,6 +50,8 @@ STATUS_NOT_READY = 13
 STATUS_HARDWARE_FAILURE = 18
 #: What a controller that speaks the streaming extension answers to ``GET_STRING(CAPABILITIES)``.
 STREAM_CAPABILITY = "vcpp-stream/1"
+#: A streaming controller that switches the suction per move announces this beside the extension.
+SUCTION_CAPABILITY = "suction/1"
 #: Phases that answer their command with a STATUS of their own name once entered (BRP); PLANNING
 #: answers with nothing more than the ACK and CURRENT_STATUS, CALIBRATION after its ``CLB_``, and
 #: MOVE_TO_TARGET when the target is reached (or at once when it cannot move).
@@ -229,6 +231,12 @@ def target_messages(index: int, q: np.ndarray, tip_ras: np.ndarray, robot_to_ras
     """The two messages of waypoint ``index`` in the streaming extension: the tip pose and the joint values."""
     return [TransformMessage(device_name=f"TGT_{index}", matrix=tip_pose(tip_ras, float(q[2]), robot_to_ras)),
             NDArrayMessage(device_name=f"JNT_{index}", array=np.asarray(q, dtype=np.float64))]
+
+
+def suction_message(index: int, on: bool) -> StringMessage:
+    """The streaming extension's suction switch: from the move into waypoint ``index`` on, suction
+    ``on`` or off (sent before that waypoint's targets, only where the plan's flag changes)."""
+    return StringMessage(device_name=f"SUC_{index}", string="on" if on else "off")
 
 
 def keepalive_query() -> QueryMessage:

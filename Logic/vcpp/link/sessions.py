@@ -15,7 +15,7 @@ import numpy as np
 from ..errors import VCPPError
 from .igtl import SensorMessage, StatusMessage, TransformMessage
 from .protocol import (STATUS_OK, Connection, ConnectionLost, joints_of_pose, joints_query, keepalive_query,
-                       pose_rotation, position_query, target_messages, tip_pose)
+                       pose_rotation, position_query, suction_message, target_messages, tip_pose)
 
 
 class _FinishedBefore(Exception):
@@ -110,13 +110,17 @@ class StreamSession:
         js = self._await(conn, lambda m: isinstance(m, SensorMessage) and m.device_name == "CURRENT_JOINTS", 5.0, "joints")
         self.current_q = np.asarray(js.values, float)
         self._check_where_the_robot_is()
-        next_send = self.last + 1
+        next_send = first_send = self.last + 1
         in_flight: list[int] = []
         last_ping = time.monotonic()
         while self.last + 1 < len(self.q):
             if self._stop.is_set():
                 return
             while len(in_flight) < self.window and next_send < len(self.q):
+                if self.suction_carried and (next_send == first_send or
+                                             self.doc.suction[next_send] != self.doc.suction[next_send - 1]):
+                    # the first of this connection says the state, later ones where the plan switches it
+                    conn.send(suction_message(next_send, bool(self.doc.suction[next_send])))
                 for m in target_messages(next_send, self.q[next_send], self.tips[next_send], self.robot_to_ras):
                     conn.send(m)
                 self._sent_at[next_send] = time.monotonic()

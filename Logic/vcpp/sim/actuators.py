@@ -44,6 +44,7 @@ class Actuators:
             self._save_state()
         self.motion = None
         self.queue.clear()
+        self.suction = False  # a halted robot does not aspirate
 
     def _save_state(self) -> None:
         if not self.state_path:
@@ -99,12 +100,15 @@ class Actuators:
                 self.progress[self.plan_id] = i
                 self._save_state()
                 # motion_s: the move's duration at the actuator limits (real time, before the time scale)
-                self.log(event="reached", index=i, q=self.q.tolist(), motion_s=float(self.robot.move_time(qa, qb)))
+                self.log(event="reached", index=i, q=self.q.tolist(), motion_s=float(self.robot.move_time(qa, qb)),
+                         suction=self.suction)
                 if not self.queue:  # at rest: where it stopped, before the word that it arrived
                     self.stream(conn)
                 self.send(conn, status("MOVE_TO_TARGET", STATUS_OK, i, "REACHED"))
             if not self.queue:
                 return
             i, q = self.queue.pop(0)
+            if i in self.suction_at:  # the plan switches the suction from this move on
+                self.suction = self.suction_at.pop(i)
             dur = self.time_scale * float(self.robot.move_time(self.q, q))
             self.motion = (i, self.q.copy(), q, time.monotonic(), dur)

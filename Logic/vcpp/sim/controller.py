@@ -4,9 +4,9 @@ It speaks plain BRP to any navigation (phases with ACK, CURRENT_STATUS and STATU
 CALIBRATION, one tip target per TARGETING solved by inverse kinematics, MOVE_TO_TARGET streaming
 ``CURRENT_POSITION``), and the streaming extension of :mod:`vcpp.link.protocol` to a navigation that
 asks for it (joint-space targets checked against the joint limits, progress kept per plan id across
-connections). Actuators move at limited velocity (``time_scale`` x the real durations; 0 = arrive at
-once). One navigation at a time; garbage closes that connection and the server keeps serving. Losing
-the navigation stops the motion (a robot must not keep moving without its operator).
+connections, the suction switched per move). Actuators move at limited velocity (``time_scale`` x the
+real durations; 0 = at once). One navigation at a time; garbage closes that connection and the server
+keeps serving. Losing the navigation stops the motion (no robot moves without its operator).
 
 Fault injection for tests: drop the connection after every N received messages, stall for S seconds
 after N messages, corrupt a byte of the Nth sent message, refuse the target with a given waypoint
@@ -29,7 +29,7 @@ from .. import defaults
 from ..errors import VCPPError
 from ..robot.kinematics import Robot, robot_by_name
 from ..link.protocol import (PHASES, STATUS_CONFIG_ERROR, STATUS_HARDWARE_FAILURE, STATUS_NOT_READY, STATUS_OK,
-                       STREAM_CAPABILITY, Connection, ConnectionLost, ack, index_of, joints_message, joints_of_pose,
+                       STREAM_CAPABILITY, SUCTION_CAPABILITY, Connection, ConnectionLost, ack, index_of, joints_message, joints_of_pose,
                        query_id, robot_frame_tip, status)
 from .actuators import Actuators
 from .faults import Faults
@@ -89,6 +89,7 @@ class SimulatedController(Actuators):
         self._stalled = False
         self.sequence_broken = False
         self.tgt: dict[int, np.ndarray] = {}  # tip translation (RAS) of each TGT_<i> received
+        self.suction, self.suction_at = False, {}  # the pump (off at rest); SUC_<i> received
         # what a robot keeps over a restart of its controller: the joints (its encoders) and the last
         # waypoint reached of each plan, saved (fsync'd) before each REACHED is reported
         self.state_path = state_path
@@ -248,6 +249,8 @@ class SimulatedController(Actuators):
                 self.progress.setdefault(self.plan_id, -1)
             elif msg.device_name == "ROBOT":
                 self.check_robot(conn, msg.string)
+            elif index_of(msg.device_name, "SUC") is not None:  # suction/1: the pump from that move on
+                self.suction_at[index_of(msg.device_name, "SUC")] = msg.string.strip().lower() == "on"
             return
         if isinstance(msg, TransformMessage):
             n = query_id(msg.device_name, "CLB")
@@ -286,7 +289,7 @@ class SimulatedController(Actuators):
                 self.send(conn, joints_message(self.q))
             elif msg.data_type == "STRING" and msg.device_name == "CAPABILITIES":
                 self.session.pings = True
-                self.send(conn, StringMessage(device_name="CAPABILITIES", string=STREAM_CAPABILITY))
+                self.send(conn, StringMessage(device_name="CAPABILITIES", string=f"{STREAM_CAPABILITY} {SUCTION_CAPABILITY}"))
             return
         # anything else (other types, unknown messages) is ignored, as OpenIGTLink wants
 
