@@ -89,19 +89,26 @@ def _inside_margin(ws, ras):
     return ok.all() and bool(ws.tips.mask[tuple(ijk.T)].all())
 
 
+def _aspiration_inputs(prep, radius=2.0):
+    """What the aspiration planner starts from on a prepared case: its parameters, the candidates, the
+    suction grid and the target (padded flat voxels within ``radius`` of a reachable centre)."""
+    from vcpp.planning.suction import SuctionGrid
+    from vcpp.planning.planner import candidates
+
+    params = PlannerParams(planner="aspiration")
+    cand = candidates(prep.workspace, prep.reach, params, radius)
+    cover = SuctionGrid(prep.workspace.hematoma, radius)
+    return params, cand, cover, cover.covered(cover.voxels_of(cand.tips_ras))
+
+
 @pytest.fixture(scope="module")
 def case7_grown(case7_plans):
     from vcpp.planning.aspiration import grow_path
-    from vcpp.planning.suction import SuctionGrid
-    from vcpp.planning.planner import candidates
     from vcpp.planning.wavefront import shell_width_mm
 
     req, prep, res = case7_plans
     ws = prep.workspace
-    params = PlannerParams(planner="aspiration")
-    cand = candidates(ws, prep.reach, params, 2.0)
-    cover = SuctionGrid(ws.hematoma, 2.0)
-    target = cover.covered(cover.voxels_of(cand.tips_ras))
+    params, cand, cover, target = _aspiration_inputs(prep)
     # every other hematoma voxel counts in the gains too (most of them out of any reach): the path
     # still ends once the target is swept
     extra = np.setdiff1d(cover.flat(np.argwhere(ws.hematoma.mask)), target)
@@ -347,22 +354,15 @@ def test_sweep_passes_run_parallel_to_the_axis_at_full_speed_inside_the_margin(c
 
 def test_the_sweep_first_is_faster_than_the_greedy_path_alone_and_sweeps_as_much(case7_plans):
     """On case7 at 2 mm the coordinated sweep saves 15 % of the motion (measured 14.7 against 17.3 min)."""
-    from vcpp.planning.aspiration import AspirationPlanner, grow_path, prune_waypoints, sweep_swept
-    from vcpp.planning.planner import candidates
-    from vcpp.planning.suction import SuctionGrid
+    from vcpp.planning.aspiration import (AspirationPlanner, beyond_target, grow_path, prune_waypoints,
+                                          sweep_swept)
     from vcpp.planning.wavefront import shell_width_mm
 
     req, prep, res = case7_plans
     ws = prep.workspace
-    params = PlannerParams(planner="aspiration")
-    cand = candidates(ws, prep.reach, params, 2.0)
-    cover = SuctionGrid(ws.hematoma, 2.0)
-    target = cover.covered(cover.voxels_of(cand.tips_ras))
+    params, cand, cover, target = _aspiration_inputs(prep)
     leave = int(0.005 * ws.hematoma.voxels)
-    near = np.zeros(ws.tips.shape, bool)  # the in-margin neighbours of reachable voxels count too, as the planner's
-    near[tuple(cover.voxels_of(cand.tips_ras).T)] = True
-    near = ndimage.binary_dilation(near, np.ones((3, 3, 3), bool)) & ws.tips.mask
-    extra = np.setdiff1d(cover.covered(np.argwhere(near)), target, assume_unique=True)
+    extra = beyond_target(ws, cover, cand, target)  # as the planner's own greedy path counts them
     alone, _ = grow_path(ws, cover, cand, target, leave, shell_width_mm(ws, params.shells), params, extra)
     alone = prune_waypoints(ws, cover, alone, target, params.jump_mm)
     kept = AspirationPlanner().plan_stops(ws, cand, params).q

@@ -201,6 +201,15 @@ def grow_path(ws: Workspace, cover: SuctionGrid, cand: Candidates, target: np.nd
     return np.array(path), relocations
 
 
+def beyond_target(ws: Workspace, cover: SuctionGrid, cand: Candidates, target: np.ndarray) -> np.ndarray:
+    """What VCPP's moves between neighbouring voxels sweep beyond the target (around the in-margin
+    voxels next to a reachable one): worth sweeping too, but the path does not go on for it."""
+    near = np.zeros(ws.tips.shape, bool)
+    near[tuple(cover.voxels_of(cand.tips_ras).T)] = True
+    near = ndimage.binary_dilation(near, np.ones((3, 3, 3), bool)) & ws.tips.mask
+    return np.setdiff1d(cover.covered(np.argwhere(near)), target, assume_unique=True)
+
+
 def sweep_swept(ws: Workspace, cover: SuctionGrid, q: np.ndarray) -> np.ndarray:
     """The voxels (padded flat) the moves of ``q`` sweep with suction on (the tip inside the margin)."""
     if len(q) < 2:
@@ -303,12 +312,7 @@ class AspirationPlanner:
         target = cover.covered(cover.voxels_of(cand.tips_ras))
         width = shell_width_mm(ws, params.shells)
         leave = int(LEAVE_FRACTION * ws.hematoma.voxels)
-        # what VCPP's moves between neighbouring voxels sweep beyond the target (in-margin voxels next
-        # to a reachable one) is worth sweeping too, but the path does not go on for it
-        near = np.zeros(ws.tips.shape, bool)
-        near[tuple(cover.voxels_of(cand.tips_ras).T)] = True
-        near = ndimage.binary_dilation(near, np.ones((3, 3, 3), bool)) & ws.tips.mask
-        extra = np.setdiff1d(cover.covered(np.argwhere(near)), target, assume_unique=True)
+        extra = beyond_target(ws, cover, cand, target)
         # the coordinated sweep (passes at full speed), then greedy moves for what it left
         q, n_pass, grown, relocations = self._path(ws, cover, cand, target, leave, width, params, extra, True)
         tips = transform_points(ws.robot_to_ras, ws.robot.fk(q))
