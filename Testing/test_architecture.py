@@ -75,7 +75,8 @@ FLOORS = [
     {"plan"},
     {"planning", "link"},
     {"outputs", "trajectory", "sim"},
-    {"margins", "postop", "study", "trajectory_set"},
+    {"trajectory_set"},  # a procedure re-angles with it
+    {"margins", "postop", "study"},
     {"workflows"},
     {"cli"},
     {"__main__"},

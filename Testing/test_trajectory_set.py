@@ -160,3 +160,30 @@ def test_replanning_a_set_takes_the_trajectory_the_robot_is_on(two_ball_set, con
     assert np.allclose(re.q[0], second.q[-1], atol=1e-6)  # from where the second trajectory left the robot
     assert np.allclose(re.robot_to_ras, second.robot_to_ras)  # the second trajectory's registration
     assert not np.allclose(re.robot_to_ras, first.robot_to_ras)  # (the first's is another: re-angled)
+
+
+def test_a_procedure_re_angles_through_the_burr_hole_when_its_trajectory_is_done(two_spheres, tmp_path):  # noqa: F811
+    """`vcpp procedure --trajectories 2` on two balls: round 1 clears what its trajectory reaches of the
+    near ball; when the new CT shows it reaches no more, the next round re-angles through the same burr
+    hole toward the far ball and takes a real share of it."""
+    from vcpp.plan.document import load_plan
+
+    path, entry, target, near_ras, far_ras = two_spheres
+    r = subprocess.run([sys.executable, "-m", "vcpp", "procedure", str(path), *_traj(entry, target), "--margin", "2",
+                        "--rounds", "4", "--stop-ml", "0", "--trajectories", "2", "--cone", "35", "--out", str(tmp_path)],
+                       capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    import csv
+
+    rows = list(csv.DictReader((tmp_path / "rounds.csv").open()))
+    trajs = [int(x["trajectory"]) for x in rows]
+    assert trajs[0] == 1 and 2 in trajs and trajs == sorted(trajs)
+    k2 = trajs.index(2)
+    one = load_plan(tmp_path / "round1" / "plan.json")
+    two = load_plan(tmp_path / f"round{k2 + 1}" / "plan.json")
+    assert np.allclose(two.request.entry_ras, entry) and not np.allclose(two.request.target_ras, one.request.target_ras)
+    far_ml = len(far_ras) / 1000
+    removed_by_second = sum(float(x["removed_ml"]) for x, t in zip(rows, trajs) if t == 2)
+    assert removed_by_second > 0.2 * far_ml
+    residuals = [float(x["residual_ml"]) for x in rows]
+    assert all(b <= a + 1e-9 for a, b in zip(residuals, residuals[1:]))

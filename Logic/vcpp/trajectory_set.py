@@ -84,10 +84,12 @@ def _new_holes(entry: np.ndarray, target: np.ndarray, cone_deg: float, n: int) -
 
 
 def choose_trajectories(request: PlanRequest, clot, trajectories: int, burr_holes: int = 1, cone_deg: float = 30.0,
-                        candidates: int = 40, progress: Optional[Callable[[int, int, str], None]] = None
-                        ) -> tuple[list[Candidate], dict]:
+                        candidates: int = 40, progress: Optional[Callable[[int, int, str], None]] = None,
+                        gone: Optional[np.ndarray] = None) -> tuple[list[Candidate], dict]:
     """Up to ``trajectories`` trajectories chosen greedily (see the module docstring), through at most
-    ``burr_holes`` holes; returns them in order and the margin and obstacles used."""
+    ``burr_holes`` holes; returns them in order and the margin and obstacles used. ``gone``: voxels of
+    ``clot`` (a mask on its grid) that count as swept already (the evacuated cavity: not brain, so the
+    margin is not kept from it, but nothing to gain there)."""
     from .planning.pipeline import load_obstacles
     from .volume.margin import apply_margin
 
@@ -112,7 +114,7 @@ def choose_trajectories(request: PlanRequest, clot, trajectories: int, burr_hole
 
     holes = [entry0]
     hole_target = [target0]
-    swept = np.zeros(clot.mask.size, bool)
+    swept = np.zeros(clot.mask.size, bool) if gone is None else np.asarray(gone, bool).ravel().copy()
     chosen: list[Candidate] = []
     v_ml = clot.voxel_volume_mm3 / 1000.0
     total_jobs = trajectories * candidates * (1 + (burr_holes > 1))

@@ -99,13 +99,14 @@ def cmd_procedure(args) -> int:
     planners = planners_arg(args.planner)
     req = request_from_args(args, planners[0])
     proc = run_procedure(req, args.out, args.rounds, args.stop_ml, args.shift, args.min_removed, args.moved_scanner,
-                         args.seed, progress=lambda s: print(s, file=sys.stderr, flush=True))
-    print(f"{'round':>5} {'planner':<11}{'waypoints':>10}{'executed':>9}{'removed ml':>11}{'residual ml':>12}"
+                         args.seed, progress=lambda s: print(s, file=sys.stderr, flush=True),
+                         trajectories=args.trajectories, cone_deg=args.cone)
+    print(f"{'round':>5} {'traj.':>5} {'planner':<11}{'waypoints':>10}{'executed':>9}{'removed ml':>11}{'residual ml':>12}"
           f"{'on new CT':>10}{'reachable ml':>13}{'model min':>10}")
-    print(f"{0:>5} {'':<11}{'':>10}{'':>9}{'':>11}{proc.hematoma_ml:12.2f}")
+    print(f"{0:>5} {'':>5} {'':<11}{'':>10}{'':>9}{'':>11}{proc.hematoma_ml:12.2f}")
     for r in proc.rounds:
-        print(f"{r.round:>5} {r.planner:<11}{r.waypoints:10d}{r.executed:9d}{r.removed_ml:11.2f}{r.residual_ml:12.2f}"
-              f"{r.measured_residual_ml:10.2f}{r.reachable_residual_ml:13.2f}{r.duration_min:10.1f}")
+        print(f"{r.round:>5} {r.trajectory:>5} {r.planner:<11}{r.waypoints:10d}{r.executed:9d}{r.removed_ml:11.2f}"
+              f"{r.residual_ml:12.2f}{r.measured_residual_ml:10.2f}{r.reachable_residual_ml:13.2f}{r.duration_min:10.1f}")
     print(f"stopped: {proc.stop_reason}")
     print(f"wrote {Path(args.out) / 'rounds.csv'}, {Path(args.out) / 'procedure.json'}, {Path(args.out) / 'residual.png'} "
           "and round*/ (plan, journal, post-op scan, comparison)")
@@ -167,5 +168,8 @@ def register(command) -> None:
                    "after each round (0-0.9; a model to exercise the loop, not a prediction)")
     p.add_argument("--moved-scanner", action="store_true", help="write each new CT in a scanner frame of its own, "
                    "with the registration (post_to_pre.txt) the comparison and re-plan use")
+    p.add_argument("--trajectories", type=int, default=1, help="trajectories at most: when one reaches no more of the "
+                   "residual, the next round re-angles through the burr hole toward what the new CT shows")
+    p.add_argument("--cone", type=float, default=30.0, help="re-angle within this many degrees of the first trajectory")
     p.add_argument("--out", required=True, help="output folder")
     p.set_defaults(func=cmd_procedure)

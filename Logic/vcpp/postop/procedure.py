@@ -51,6 +51,7 @@ class Round:
     duration_min: float
     wall_s: float
     note: str = ""
+    trajectory: int = 1  # which trajectory of the procedure (re-angled through the burr hole when one is done)
 
     def row(self) -> dict:
         return self.__dict__.copy()
@@ -115,8 +116,12 @@ def scanner_frame(seed: int) -> np.ndarray:
 def run_procedure(request: PlanRequest, out_dir: str | os.PathLike, rounds: int = 4,
                   stop_ml: float = defaults.RESIDUAL_TARGET_ML, shift: float = 0.0,
                   min_removed_ml: float = 0.5, moved_scanner: bool = False, seed: int = 0,
-                  progress: Optional[Callable[[str], None]] = None) -> Procedure:
-    """Run the simulated loop (see the module docstring) and write its files into ``out_dir``."""
+                  progress: Optional[Callable[[str], None]] = None, trajectories: int = 1,
+                  cone_deg: float = 30.0) -> Procedure:
+    """Run the simulated loop (see the module docstring) and write its files into ``out_dir``. With
+    ``trajectories`` > 1, a trajectory that reaches no more of the residual is followed by the one
+    re-angled through the same burr hole (within ``cone_deg``) that reaches the most of it, chosen on
+    the new CT, up to that many trajectories in all."""
     from ..link.execution import PlanExecution
     from ..outputs.files import write_outputs
     from ..plan.document import load_plan
@@ -128,6 +133,8 @@ def run_procedure(request: PlanRequest, out_dir: str | os.PathLike, rounds: int 
 
     if rounds < 1:
         raise VCPPError(f"«rounds» must be at least 1, got {rounds}")
+    if trajectories < 1:
+        raise VCPPError(f"«trajectories» must be at least 1, got {trajectories}")
     if not (np.isfinite(stop_ml) and stop_ml >= 0):
         raise VCPPError(f"«stop_ml» must be a non-negative volume in ml, got {stop_ml}")
     say = progress or (lambda s: None)
@@ -142,6 +149,7 @@ def run_procedure(request: PlanRequest, out_dir: str | os.PathLike, rounds: int 
     result = plan_prepared(request, prep)
     history: list[Round] = []
     stop = f"{rounds} rounds done"
+    used = 1  # trajectories taken so far
     with ControllerProcess(tube, 0.0, str(out / "controller.log")) as ctl:
         for k in range(1, rounds + 1):
             rdir = out / f"round{k}"
@@ -178,28 +186,67 @@ def run_procedure(request: PlanRequest, out_dir: str | os.PathLike, rounds: int 
                         survey_tubes=False)
             reach_ml = 0.0 if rr.result is None else float(rr.result.metrics["removed_ml"])
             history.append(Round(k, result.plan.params.planner, len(doc), last + 1, removed, truth.volume_ml, measured,
-                                 reach_ml, float(doc.metrics.get("est_time_min", 0.0)), wall, rr.message))
+                                 reach_ml, float(doc.metrics.get("est_time_min", 0.0)), wall, rr.message, used))
             say(f"round {k}: removed {removed:.2f} ml, residual {truth.volume_ml:.2f} ml; {rr.message}")
             if report.outcome != "done":
                 break
             if truth.volume_ml <= stop_ml:
                 stop = f"the residual ({truth.volume_ml:.2f} ml) is at most {stop_ml:g} ml"
                 break
+            exhausted = None
             if rr.status != "planned":
-                stop = rr.message
+                exhausted = rr.message
+            elif len(rr.result.plan) == 0 or rr.result.metrics["visits"] == 0:
+                exhausted = "the trajectory reaches no more of the residual inside the margin (what it can reach is done)"
+            elif removed < min_removed_ml and k > 1:
+                exhausted = f"round {k} removed only {removed:.2f} ml (less than {min_removed_ml:g} ml)"
+            if exhausted is None:
+                result = rr.result
+                continue
+            nxt = _next_trajectory(request, doc, post, t_frame, pre, cone_deg) if used < trajectories else None
+            if nxt is None:
+                stop = exhausted if used >= trajectories else f"{exhausted}; no other trajectory through the burr hole adds enough"
                 break
-            if len(rr.result.plan) == 0 or rr.result.metrics["visits"] == 0:
-                stop = "the trajectory reaches no more of the residual inside the margin (what it can reach is done)"
-                break
-            if removed < min_removed_ml and k > 1:
-                stop = f"round {k} removed only {removed:.2f} ml (less than {min_removed_ml:g} ml)"
-                break
-            result = rr.result
+            result, used = nxt, used + 1
+            say(f"round {k}: {exhausted}; the next round re-angles through the burr hole (trajectory {used})")
     proc = Procedure(history, stop, pre.clot.volume_ml,
                      {"rounds": rounds, "stop_ml": stop_ml, "shift": shift, "min_removed_ml": min_removed_ml,
                       "moved_scanner": moved_scanner, "seed": seed, "request": request.to_dict()})
     write_procedure(proc, out)
     return proc
+
+
+def _next_trajectory(request: PlanRequest, doc, post, post_to_pre, pre, cone_deg: float):
+    """The plan of the trajectory re-angled through the burr hole that reaches the most of the residual
+    the new CT shows (its cavity is not brain: the margin is not kept from it), or None."""
+    from dataclasses import replace as _replace
+
+    from ..errors import NothingLeftError
+    from ..planning.pipeline import plan_prepared, prepare
+    from ..trajectory_set import choose_trajectories
+    from ..volume.io import LoadedVolume
+    from .replan import residual_on_plan_lattice
+
+    residual, original = residual_on_plan_lattice(doc, post, "Hematoma", None, post_to_pre)
+    if original is None:
+        return None
+    grid = residual.grid
+    cavity = original.mask & ~grid.mask
+    not_brain = grid.with_mask(grid.mask | cavity)
+    req = _replace(request, component="all")
+    try:
+        chosen, ctx = choose_trajectories(req, not_brain, 1, 1, cone_deg, gone=cavity)
+    except VCPPError:
+        return None
+    c = chosen[0]
+    req = _replace(req, entry_ras=tuple(map(float, c.entry_ras)), target_ras=tuple(map(float, c.target_ras)))
+    here = LoadedVolume(grid, residual.source_volume_ml, dict(residual.source), [], None)
+    try:
+        prep = prepare(req, hematoma=here, body_grid=not_brain, not_brain=not_brain, obstacles=ctx["obstacles"])
+    except NothingLeftError:
+        return None
+    res = plan_prepared(req, prep)
+    return res if len(res.plan) else None
 
 
 def rounds_csv(proc: Procedure) -> str:
