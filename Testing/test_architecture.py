@@ -164,9 +164,9 @@ def test_plan_document_round_trips_and_rejects_damage(tmp_path):
 
     robot = robot_by_name("r19")
     q = np.array([[-60.0, -10.0, 0.1], [-55.0, -10.0, 0.2], [-55.0, -12.0, -0.3]])
-    doc = PlanDocument(PlanRequest("x.seg.nrrd", (1, 2, 3), (4, 5, 6), robot=robot), robot, np.eye(4),
-                       ["start", "via", "visit"], q, robot.fk(q), np.array([[1, 2, 3], [-1, -1, -1], [4, 5, 6]]),
-                       np.eye(4), (10, 11, 12))
+    doc = PlanDocument(["start", "via", "visit"], q, robot.fk(q), np.array([[1, 2, 3], [-1, -1, -1], [4, 5, 6]]),
+                       request=PlanRequest("x.seg.nrrd", (1, 2, 3), (4, 5, 6), robot=robot), robot=robot,
+                       robot_to_ras=np.eye(4), grid_ijk_to_ras=np.eye(4), grid_shape=(10, 11, 12))
     path = doc.write(tmp_path / "plan.json")
     back = load_plan(path)
     assert np.array_equal(back.q, q) and np.array_equal(back.voxel, doc.voxel) and back.request == doc.request

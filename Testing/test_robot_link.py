@@ -211,8 +211,9 @@ def test_a_plan_document_in_memory_runs_as_its_file_does(plan_file, controller, 
     from vcpp.plan.document import PlanDocument, load_plan
 
     doc = load_plan(plan_file)
-    memory = PlanDocument(doc.request, doc.robot, doc.robot_to_ras, list(doc.kind), doc.q.copy(), doc.tip_ras.copy(),
-                          doc.voxel.copy(), doc.grid_ijk_to_ras, doc.grid_shape, metrics=dict(doc.metrics))
+    memory = PlanDocument(list(doc.kind), doc.q.copy(), doc.tip_ras.copy(), doc.voxel.copy(), request=doc.request,
+                          robot=doc.robot, robot_to_ras=doc.robot_to_ras, grid_ijk_to_ras=doc.grid_ijk_to_ras,
+                          grid_shape=doc.grid_shape, metrics=dict(doc.metrics))
     ctl = controller("--time-scale", "0")
     report = PlanExecution(memory, port=ctl.port, journal=tmp_path / "j.jsonl").run()
     assert report.outcome == "done" and report.reached == len(doc)

@@ -191,33 +191,52 @@ class PlanRequest:
 
 
 def visit_mask(kind: list[str], voxel: np.ndarray) -> np.ndarray:
-    """The one rule of which waypoints visit a voxel, for the planner's plan and the document alike:
-    a voxel index (``-1`` rows visit none: vias, a start configuration given by the user) on a
-    waypoint that is not a via."""
+    """The one rule of which waypoints visit a voxel: a voxel index (``-1`` rows visit none: vias, a
+    start configuration given by the user) on a waypoint that is not a via."""
     if not len(kind):
         return np.zeros(0, bool)
     return (np.asarray(voxel)[:, 0] >= 0) & np.array([k != "via" for k in kind], bool)
 
 
 @dataclass
-class PlanDocument:
-    """A plan as written to and read from ``plan.json`` (see the module docstring for frames).
+class Waypoints:
+    """The waypoints of a plan, the one container the planner fills and the plan document keeps.
 
-    Waypoint arrays: ``kind`` (n,) of :data:`KINDS`, ``q`` (n, 3), ``tip_ras`` (n, 3),
-    ``voxel`` (n, 3) int with ``-1`` rows where no voxel is visited; ``swept`` (n,), optional: the
+    ``kind`` (n,) of :data:`KINDS`, ``q`` (n, 3) configurations (beta1 mm, beta2 mm, alpha rad),
+    ``tip_ras`` (n, 3) their tips (RAS mm), ``voxel`` (n, 3) int planning-grid indices with ``-1`` rows
+    where no voxel is visited."""
+
+    kind: list[str]
+    q: np.ndarray
+    tip_ras: np.ndarray
+    voxel: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.kind)
+
+    @property
+    def visit_mask(self) -> np.ndarray:
+        """Waypoints that visit a voxel of the planning grid (:func:`visit_mask`)."""
+        return visit_mask(self.kind, self.voxel)
+
+    def visited_voxels(self) -> np.ndarray:
+        """(m, 3) planning-grid indices of the visited voxels, in visiting order."""
+        return self.voxel[self.visit_mask]
+
+
+@dataclass
+class PlanDocument(Waypoints):
+    """A plan as written to and read from ``plan.json`` (see the module docstring for frames): its
+    :class:`Waypoints` and what it was made from. ``swept`` (n,), optional: the
     share of the hematoma's voxels the tip path has swept (the ``swept_coverage`` rule) once it
     reaches each waypoint, what an execution reports as its progress; ``suction`` (n,) bool,
     optional: whether suction is on during the move into each waypoint (off for moves that leave the
     margin, the sheathed vias and the first waypoint; a plan without it reads as suction on throughout).
     """
 
-    request: Optional[PlanRequest]  # None for a plan made elsewhere that says only how to move
-    robot: Robot
-    robot_to_ras: np.ndarray
-    kind: list[str]
-    q: np.ndarray
-    tip_ras: np.ndarray
-    voxel: np.ndarray
+    request: Optional[PlanRequest] = None  # None for a plan made elsewhere that says only how to move
+    robot: Optional[Robot] = None
+    robot_to_ras: Optional[np.ndarray] = None
     grid_ijk_to_ras: Optional[np.ndarray] = None
     grid_shape: Optional[tuple[int, int, int]] = None
     entry_axis: dict = field(default_factory=dict)
@@ -231,22 +250,14 @@ class PlanDocument:
     swept: Optional[np.ndarray] = None  # (n,) share of the hematoma swept up to each waypoint, if known
     suction: Optional[np.ndarray] = None  # (n,) suction on during the move into each waypoint, if known
 
-    def __len__(self) -> int:
-        return len(self.kind)
+    def __post_init__(self) -> None:
+        if self.robot is None or self.robot_to_ras is None:
+            raise PlanFileError("a plan document needs its robot and robot_to_ras")
 
     @property
     def plan_id(self) -> str:
         """A stable id of the plan's motion: SHA-256 of its waypoint configurations (little-endian f8)."""
         return hashlib.sha256(np.ascontiguousarray(self.q, "<f8").tobytes()).hexdigest()[:20]
-
-    @property
-    def visit_mask(self) -> np.ndarray:
-        """Waypoints that visit a voxel of the planning grid (:func:`visit_mask`)."""
-        return visit_mask(self.kind, self.voxel)
-
-    def visited_voxels(self) -> np.ndarray:
-        """(m, 3) planning-grid indices of the visited voxels, in visiting order."""
-        return self.voxel[self.visit_mask]
 
     def to_dict(self) -> dict:
         """The ``plan.json`` content without the waypoints (see :meth:`write` for those)."""

@@ -23,7 +23,7 @@ import numpy as np
 
 from .. import defaults
 from ..errors import VCPPError
-from ..plan.document import PlannerParams, visit_mask
+from ..plan.document import PlannerParams, Waypoints
 from ..robot.entry import transform_points
 from .interface import Candidates
 from .registry import get_planner
@@ -31,35 +31,18 @@ from .workspace import Reachability, Workspace
 
 
 @dataclass
-class Plan:
-    """An ordered motion plan: the waypoints exactly as the plan document keeps them
-    (:class:`vcpp.plan.document.PlanDocument`), with what the planner knows besides.
+class Plan(Waypoints):
+    """An ordered motion plan: its :class:`vcpp.plan.document.Waypoints` (the container the plan
+    document keeps too: ``kind[i]`` is ``start``, ``visit``, ``via`` or ``final``) and what the planner
+    knows besides: its parameters, the shell width, notes, its time and whether it dwells."""
 
-    ``kind[i]`` is ``start``, ``visit``, ``via`` or ``final``; ``q[i]`` the
-    configuration (beta1 mm, beta2 mm, alpha rad); ``tip_ras[i]`` its tip (RAS
-    mm); ``voxel[i]`` the tip-volume voxel index (``-1`` rows for waypoints that visit none: vias,
-    a start configuration given by the user).
-    """
-
-    kind: list[str]
-    q: np.ndarray
-    tip_ras: np.ndarray
-    voxel: np.ndarray
-    params: PlannerParams
+    params: PlannerParams = field(default_factory=PlannerParams)
     shell_width_mm: float = 0.0
     notes: list[str] = field(default_factory=list)
     tour_s: float = 0.0
     #: the planner stops at each visited voxel (VCPP, layered: a dwell there); False for a planner
     #: that sweeps as it moves (the aspiration planner: no dwell)
     dwell_at_visits: bool = True
-
-    def __len__(self) -> int:
-        return len(self.kind)
-
-    @property
-    def visit_mask(self) -> np.ndarray:
-        """Waypoints that visit a voxel: the document's one rule (:func:`vcpp.plan.document.visit_mask`)."""
-        return visit_mask(self.kind, self.voxel)
 
 
 def nearest(points: np.ndarray, point: np.ndarray) -> int:
