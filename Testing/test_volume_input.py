@@ -317,7 +317,11 @@ def test_cli_bad_input_is_one_line_exit_2_and_no_output(tmp_path, args, fragment
     finally:
         busy.close()
     assert r.returncode == 2
-    lines = r.stderr.strip().splitlines()
+    # one line says what was wrong; on a busy machine the progress lines of a command that ran past its
+    # quiet window may come before it (they are progress, not the error): no timing decides the test
+    import re
+
+    lines = [x for x in r.stderr.strip().splitlines() if not re.match(r"^\s*\d+\.\d % \(\d+/\d+\) ", x)]
     assert len(lines) == 1 and fragment in lines[0] and "Traceback" not in r.stderr
     assert not (tmp_path / "out").exists()
 
