@@ -292,6 +292,18 @@ def test_the_module_clicked_through_the_whole_workflow(gui, tmp_path):
     assert removed == pytest.approx(expected_removed, abs=0.05 + 0.02 * expected_removed)
     comparison = slicer.mrmlScene.GetFirstNodeByName("VCPP comparison")
     assert comparison is not None and comparison.GetSegmentation().GetNumberOfSegments() >= 2
+
+    def scene_ml(name):  # a comparison segment's volume, counted in Slicer's own labelmap of it
+        sid_ = comparison.GetSegmentation().GetSegmentIdBySegmentName(name)
+        label_ = comparison.GetSegmentation().GetSegment(sid_).GetLabelValue()
+        arr = slicer.util.arrayFromSegmentInternalBinaryLabelmap(comparison, sid_)
+        spacing = comparison.GetBinaryLabelmapInternalRepresentation(sid_).GetSpacing()
+        return float(np.count_nonzero(arr == label_)) * float(np.prod(spacing)) / 1000.0
+
+    assert scene_ml("Removed") == pytest.approx(removed, abs=0.051)  # the segment is what the status says
+    assert scene_ml("Removed") == pytest.approx(expected_removed, abs=0.05 + 0.02 * expected_removed)
+    residual = float(re.search(r"residual ([\d.]+) ml", status).group(1))
+    assert scene_ml("Remaining") == pytest.approx(residual, abs=0.051)
     replan = slicer.mrmlScene.GetFirstNodeByName(f"VCPP re-plan {doc.request.params.planner} plan")
     assert replan is not None and p.plan is replan
     redoc = PlanDocument.from_dict(json.loads(replan.GetText()), "re-plan")
