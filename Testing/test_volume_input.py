@@ -233,7 +233,7 @@ def test_shipped_phantoms_have_the_paper_volumes():
         assert abs(lv.grid.volume_ml / lv.source_volume_ml - 1) < 0.02
         assert len(lv.grid.components()) == 1
     # the generator is seeded: the same seed gives the same labelmap
-    a, b = make_phantom(20.0, 5), make_phantom(20.0, 5)
+    a, b = make_phantom(5.0, 5), make_phantom(5.0, 5)
     assert np.array_equal(a.grid.mask, b.grid.mask) and np.allclose(a.entry_ras, b.entry_ras)
 
 
@@ -392,10 +392,10 @@ def test_mesh_marked_ras_is_not_flipped(tmp_path):
 
 
 def test_cli_phantom_writes_a_case_of_the_requested_volume(tmp_path):
-    r = run_cli("phantom", "--volume", "25", "--seed", "9", "--name", "p", "--out", tmp_path)
+    r = run_cli("phantom", "--volume", "8", "--seed", "9", "--name", "p", "--out", tmp_path)
     assert r.returncode == 0, r.stderr
     info = json.loads(run_cli("info", tmp_path / "p.seg.nrrd", "--json").stdout)
-    assert abs(info["source_volume_ml"] / 25 - 1) < 0.02
+    assert abs(info["source_volume_ml"] / 8 - 1) < 0.02
     from vcpp.volume.markups import read_trajectory
 
     e, t = read_trajectory(tmp_path / "p.trajectory.mrk.json")
