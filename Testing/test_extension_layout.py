@@ -74,3 +74,19 @@ def test_installed_module_sources_parse_and_name_only_installed_lib_modules(inst
     names = {a.name for n in ast.walk(tree) if isinstance(n, ast.ImportFrom) and n.module == "VCPPModuleLib" for a in n.names}
     assert lib == {"VCPPModuleLib"} and names == {"mrml", "robot_view"}
     assert all((install_tree / "VCPPModuleLib" / f"{n}.py").is_file() for n in names)
+
+
+def test_the_module_installs_what_the_package_needs_and_no_vtk():
+    """What the module offers to pip-install in Slicer's Python is the package's base dependencies but
+    numpy (Slicer ships it), and never VTK (Slicer has its own)."""
+    import re
+    import tomllib
+
+    src = (MODULE_DIR / "VCPPModule.py").read_text()
+    tree = ast.parse(src)
+    deps = next(ast.literal_eval(n.value) for n in ast.walk(tree) if isinstance(n, ast.Assign)
+                and any(isinstance(t, ast.Name) and t.id == "PYTHON_DEPENDENCIES" for t in n.targets))
+    meta = tomllib.loads((MODULE_DIR.parent / "pyproject.toml").read_text())["project"]
+    base = {re.split(r"[<>=\[ ;]", d, 1)[0].lower() for d in meta["dependencies"]}
+    assert set(v.lower() for v in deps.values()) == base - {"numpy"}
+    assert not any("vtk" in v.lower() for v in deps.values())

@@ -21,8 +21,10 @@ from slicer.ScriptedLoadableModule import (ScriptedLoadableModule, ScriptedLoada
 from slicer.util import VTKObservationMixin
 
 
-PYTHON_DEPENDENCIES = {"nrrd": "pynrrd", "nibabel": "nibabel", "trimesh": "trimesh", "numba": "numba",
-                       "matplotlib": "matplotlib"}
+#: import name -> PyPI name of what the vcpp package needs beyond Slicer's Python (numpy ships with Slicer;
+#: VTK too, which is why the package's base install never asks for it); a test holds this to pyproject.toml
+PYTHON_DEPENDENCIES = {"scipy": "scipy", "nrrd": "pynrrd", "nibabel": "nibabel", "trimesh": "trimesh",
+                       "numba": "numba", "matplotlib": "matplotlib"}
 
 
 def ensure_dependencies(ask: bool = True) -> bool:
