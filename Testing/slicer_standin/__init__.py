@@ -181,13 +181,15 @@ class StandIn:
                                                       self.qapp.processEvents())
 
     def uninstall(self) -> None:
+        """Give ``sys.excepthook`` back (the ``qt``, ``ctk`` and ``slicer`` parts stay for the process)."""
         sys.excepthook = self._previous_hook
 
     # -- a module in the panel, as Slicer opens it --
     def open_module(self, module_file: Path):
         """Import the scripted module at ``module_file`` as Slicer does (its folder on ``sys.path``),
         describe it, make its widget in a module panel, ``setup()`` and ``enter()`` it. Returns the
-        module's Python module, its widget object and the panel (a real QWidget)."""
+        module's Python module, its widget object, the panel (a real QWidget) and ``slicer.modules.<name>``
+        (its title, help, icon)."""
         import importlib
 
         module_file = Path(module_file)
