@@ -89,7 +89,7 @@ class SimulatedController(Actuators):
         self._stalled = False
         self.sequence_broken = False
         self.tgt: dict[int, np.ndarray] = {}  # tip translation (RAS) of each TGT_<i> received
-        self.suction, self.suction_at = False, {}  # the pump (off at rest); SUC_<i> received
+        self.suction, self.suction_at = False, {}  # the pump (off until switched on, and on halt); SUC_<i> received
         # what a robot keeps over a restart of its controller: the joints (its encoders) and the last
         # waypoint reached of each plan, saved (fsync'd) before each REACHED is reported
         self.state_path = state_path
