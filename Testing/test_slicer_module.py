@@ -285,11 +285,15 @@ def test_the_module_clicked_through_the_whole_workflow(gui, tmp_path):
     pick(ui.postSegmentationSelector, post.GetName())
     si.process_events()
     assert ui.postSegmentSelector.currentSegmentID() == post.GetSegmentation().GetNthSegmentID(0)
+    click(si, ui.compareButton)  # the comparison alone first: what New CT will say too
+    quiet(si)
+    compared = float(re.search(r"removed ([\d.]+) ml", ui.statusLabel.text).group(1))
+    assert compared == pytest.approx(expected_removed, abs=0.05 + 0.02 * expected_removed)
     click(si, ui.newCTButton)
     quiet(si)
     status = ui.statusLabel.text
     removed = float(re.search(r"removed ([\d.]+) ml", status).group(1))
-    assert removed == pytest.approx(expected_removed, abs=0.05 + 0.02 * expected_removed)
+    assert removed == compared
     comparison = slicer.mrmlScene.GetFirstNodeByName("VCPP comparison")
     assert comparison is not None and comparison.GetSegmentation().GetNumberOfSegments() >= 2
 
