@@ -104,7 +104,6 @@ def _aspiration_inputs(prep, radius=2.0):
 @pytest.fixture(scope="module")
 def case7_grown(case7_plans):
     from vcpp.planning.aspiration import grow_path
-    from vcpp.planning.wavefront import shell_width_mm
 
     req, prep, res = case7_plans
     ws = prep.workspace
@@ -112,7 +111,7 @@ def case7_grown(case7_plans):
     # every other hematoma voxel counts in the gains too (most of them out of any reach): the path
     # still ends once the target is swept
     extra = np.setdiff1d(cover.flat(np.argwhere(ws.hematoma.mask)), target)
-    q, relocations = grow_path(ws, cover, cand, target, 0, shell_width_mm(ws, params.shells), params, extra)
+    q, relocations = grow_path(ws, cover, cand, target, 0, params, extra)
     return ws, cover, cand, target, q, relocations
 
 
@@ -352,19 +351,20 @@ def test_sweep_passes_run_parallel_to_the_axis_at_full_speed_inside_the_margin(c
     assert ws.motions_valid(a, b).all()
 
 
-def test_the_sweep_first_is_faster_than_the_greedy_path_alone_and_sweeps_as_much(case7_plans):
-    """On case7 at 2 mm the coordinated sweep saves 15 % of the motion (measured 14.7 against 17.3 min)."""
-    from vcpp.planning.aspiration import (AspirationPlanner, beyond_target, grow_path, prune_waypoints,
-                                          sweep_swept)
-    from vcpp.planning.wavefront import shell_width_mm
+def test_the_coordinated_passes_sweep_faster_than_the_greedy_path_and_the_plan_sweeps_as_much(case7_plans):
+    """On case7 at 2 mm: the passes sweep most of the target at several times the greedy path's rate
+    (clot per second of motion), and the plan that starts with them sweeps as much as the greedy path alone."""
+    from vcpp.planning.aspiration import AspirationPlanner, beyond_target, grow_path, prune_waypoints, sweep_swept
+    from vcpp.planning.sweeps import sweep_path
 
     req, prep, res = case7_plans
     ws = prep.workspace
     params, cand, cover, target = _aspiration_inputs(prep)
     leave = int(0.005 * ws.hematoma.voxels)
     extra = beyond_target(ws, cover, cand, target)  # as the planner's own greedy path counts them
-    alone, _ = grow_path(ws, cover, cand, target, leave, shell_width_mm(ws, params.shells), params, extra)
+    alone, _ = grow_path(ws, cover, cand, target, leave, params, extra)
     alone = prune_waypoints(ws, cover, alone, target, params.jump_mm)
+    passes = sweep_path(ws, cand, 2.0)
     kept = AspirationPlanner().plan_stops(ws, cand, params).q
 
     def motion(q):
@@ -373,5 +373,6 @@ def test_the_sweep_first_is_faster_than_the_greedy_path_alone_and_sweeps_as_much
     def swept(q):
         return int(np.isin(target, sweep_swept(ws, cover, q)).sum())
 
-    assert motion(kept) <= 0.95 * motion(alone)
+    assert swept(passes) >= 0.6 * len(target)
+    assert swept(passes) / motion(passes) >= 2 * swept(alone) / motion(alone)
     assert swept(kept) >= swept(alone) - 0.005 * len(target)

@@ -22,12 +22,12 @@ move at a time instead of choosing stops and ordering them afterwards:
   unswept voxels around their end (what the move sweeps at least), then by the sum along the move
   (more than it sweeps), and only the best ``EXACT_CANDIDATES`` are counted exactly: a step costs
   milliseconds.
-* **Relocation, in VCPP's order.** When no move sweeps ``MIN_GAIN`` voxels, the tip goes to the
-  reachable voxel whose suction ball holds the most unswept voxels per second of the move to it, in
-  the innermost of VCPP's shells around the start that still has any: the wavefront decides
-  where the path goes next; the moves decide how. (Counting the target shell by shell for the
-  moves too cost 1.7-1.8x the waypoints with the ten shells, measured on the shipped cases: the
-  shells are the paper's device for keeping moves short, which the jump limit does here.)
+* **Relocation.** When no move sweeps ``MIN_GAIN`` voxels, the tip goes to the reachable voxel whose
+  suction ball holds the most unswept voxels per second of the move to it. (Relocating in VCPP's
+  order, the innermost of its shells around the start with something left first, took 4-33 % longer
+  on case3, case5 and case7 at 2 and 3 mm for the same coverage: after the coordinated sweep the
+  leftovers are slivers at the edges of the reachable volume, and the shells sent the tip back and
+  forth between them.)
 * **The tail.** The path ends when at most ``LEAVE_FRACTION`` (0.5 %) of the hematoma's voxels of
   the target are left: the last ones would each need a stop of their own.
 * **The coordinated sweep first.** Before the greedy path, the passes of :mod:`.sweeps` (parallel
@@ -58,7 +58,6 @@ from .metrics import moves_keep_margin, tip_path_points
 from .interface import Candidates, Stops
 from .suction import SuctionGrid
 from .sweeps import sweep_path
-from .wavefront import shell_width_mm
 from .workspace import Workspace, motion_instants
 
 #: Sample spacing along a move (mm): half a voxel, as the tip path's swept-coverage metric uses.
@@ -119,13 +118,13 @@ def move_gains(ws: Workspace, cover: SuctionGrid, need: np.ndarray, qa: np.ndarr
     return gain
 
 
-def grow_path(ws: Workspace, cover: SuctionGrid, cand: Candidates, target: np.ndarray, leave: int, width: float,
+def grow_path(ws: Workspace, cover: SuctionGrid, cand: Candidates, target: np.ndarray, leave: int,
               params: PlannerParams, extra: np.ndarray | None = None, start: np.ndarray | None = None,
               swept: np.ndarray | None = None) -> tuple[np.ndarray, int]:
     """The grown path (see the module docstring): waypoint configurations (n, 3), the first the start,
     and how many of its steps were relocations. ``target``: padded flat voxel indices, the path ends
     when at most ``leave`` of them are unswept; ``extra``: voxels that count in a move's gain too,
-    but not in that end; ``width``: the VCPP shell width (mm). ``start``: the configuration to grow
+    but not in that end. ``start``: the configuration to grow
     from (default: the plan's start) and ``swept``: voxels swept before it (the coordinated sweep's)."""
     robot = ws.robot
     if start is not None:
@@ -147,8 +146,6 @@ def grow_path(ws: Workspace, cover: SuctionGrid, cand: Candidates, target: np.nd
         return int(is_target[got].sum())
 
     cand_flat = cover.flat(np.clip(cover.nearest(cand.tips_ras), 0, cover.shape - 1))
-    cand_shell = np.minimum((np.linalg.norm(cand.tips_ras - start_tip, axis=1) / width).astype(int),
-                            params.shells - 1)
     on_axis = cand.on_axis
     left = len(target) - sweep(cover.swept_by(start_tip[None]))
     if swept is not None and len(swept):
@@ -185,10 +182,8 @@ def grow_path(ws: Workspace, cover: SuctionGrid, cand: Candidates, target: np.nd
             here = density[cand_flat]
             if here.max() < 1:
                 break
-            # the innermost shell with something left, there the ball with the most clot per second of
-            # the move to it
-            worth = here >= min(MIN_GAIN, here.max())
-            here = np.where(worth & (cand_shell == cand_shell[worth].min()), here, 0)
+            # the ball with the most clot per second of the move to it
+            here = np.where(here >= min(MIN_GAIN, here.max()), here, 0)
             t = robot.move_time(np.broadcast_to(cur, cand.q.shape), cand.q)
             k = int(np.argmax(here / np.maximum(t, MIN_MOVE_S)))
             nxt = cand.q[k].copy()
@@ -288,39 +283,33 @@ def prune_waypoints(ws: Workspace, cover: SuctionGrid, q: np.ndarray, target: np
 
 
 class AspirationPlanner:
-    """A path grown for the suction radius: each move the one that sweeps the most, relocating in VCPP's shells."""
+    """A coordinated sweep along the axis, then a path grown for the suction radius: each move the one that
+    sweeps the most clot per second."""
 
     name = "aspiration"
     dwells = False  # the path sweeps while it moves: a stop buys nothing
 
-    def _path(self, ws, cover, cand, target, leave, width, params, extra, sweep: bool):
-        """One candidate path: its stops' configurations, how many of them are the coordinated sweep's,
-        the greedy path's length and its relocations."""
-        passes = sweep_path(ws, cand, cand.aspiration_radius_mm) if sweep else np.zeros((0, 3))
-        grown, relocations = grow_path(ws, cover, cand, target, leave, width, params, extra,
-                                       start=passes[-1] if len(passes) else None,
-                                       swept=sweep_swept(ws, cover, passes))
-        q = prune_waypoints(ws, cover, grown, target, params.jump_mm)
-        if len(passes):
-            q = np.vstack([passes, q[1:]])  # the greedy path grew from the sweep's last waypoint
-        elif cand.start_q is not None:  # the plan puts the robot's configuration first itself
-            q = q[1:] if len(q) > 1 else q
-        return q, len(passes), len(grown), relocations
-
     def plan_stops(self, ws: Workspace, cand: Candidates, params: PlannerParams) -> Stops:
         cover = SuctionGrid(ws.hematoma, cand.aspiration_radius_mm)
         target = cover.covered(cover.voxels_of(cand.tips_ras))
-        width = shell_width_mm(ws, params.shells)
         leave = int(LEAVE_FRACTION * ws.hematoma.voxels)
         extra = beyond_target(ws, cover, cand, target)
-        # the coordinated sweep (passes at full speed), then greedy moves for what it left
-        q, n_pass, grown, relocations = self._path(ws, cover, cand, target, leave, width, params, extra, True)
+        # the coordinated sweep (passes at full speed), then greedy moves from its end for what it left
+        passes = sweep_path(ws, cand, cand.aspiration_radius_mm)
+        grown, relocations = grow_path(ws, cover, cand, target, leave, params, extra,
+                                       start=passes[-1] if len(passes) else None, swept=sweep_swept(ws, cover, passes))
+        q = prune_waypoints(ws, cover, grown, target, params.jump_mm)
+        n_pass = len(passes)
+        if n_pass:
+            q = np.vstack([passes, q[1:]])  # the greedy path grew from the sweep's last waypoint
+        elif cand.start_q is not None:  # the plan puts the robot's configuration first itself
+            q = q[1:] if len(q) > 1 else q
         tips = transform_points(ws.robot_to_ras, ws.robot.fk(q))
         ijk = np.clip(cover.nearest(tips), 0, np.array(ws.hematoma.shape) - 1)
         direct = np.zeros(max(len(q) - 1, 0), bool)
         direct[:max(n_pass - 1, 0)] = True  # a pass is long by design; every move is still motion-checked
         how = (f"a coordinated sweep of {n_pass // 2} passes, then a path" if n_pass else "a path")
-        notes = [f"aspiration planner: {how} of {grown} waypoints ({relocations} of them relocations) sweeps "
+        notes = [f"aspiration planner: {how} of {len(grown)} waypoints ({relocations} of them relocations) sweeps "
                  f"the {len(target)} voxels within {cand.aspiration_radius_mm:g} mm of a reachable tip but for at most "
                  f"{leave}; {len(q)} waypoints after joining"]
-        return Stops(q, tips, ijk, direct=direct, shell_width_mm=width, notes=notes)
+        return Stops(q, tips, ijk, direct=direct, notes=notes)
