@@ -32,9 +32,10 @@ move at a time instead of choosing stops and ordering them afterwards:
   the target are left: the last ones would each need a stop of their own.
 * **The coordinated sweep first.** Before the greedy path, the passes of :mod:`.sweeps` (parallel
   to the axis at full speed, cylinder by cylinder) sweep 61-86 % of the target on the shipped
-  cases; the greedy path starts where they end and sweeps what they leave. Measured against the
-  greedy path alone (the moves' time, case2-case7): 2-15 % faster at 2 mm (case6 4 % slower), within
-  -6 to +5 % at 3 mm, and planned in about half the time (the greedy steps are the planner's cost).
+  cases, at 2-3 times the greedy path's rate; the greedy path starts where they end and sweeps what
+  they leave. Measured against the greedy path alone (estimated time, case3, case5, case7 at 2 and
+  3 mm): faster on four of six (3-11 %), slower on case5 at 3 mm (5 %) and case7 at 2 mm (17 %, where
+  it sweeps 0.5 points more), and planned in about half the time (the greedy steps are the cost).
 * **Joining.** Every waypoint whose two neighbours can be joined by one direct move (inside the
   margin, within the jump limit, passing the motion check) without losing a swept target voxel is
   dropped.
