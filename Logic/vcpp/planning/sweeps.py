@@ -6,10 +6,10 @@ axis turns at ``d * v_alpha`` mm/s (``v_alpha = v / r``), slower than the tubes'
 parallel to the axis at the full ``v``. The reachable tips lie on cylinders about the axis, one per
 exposed curved length ``l2`` (radius ``d(l2)``), so the sweep works cylinder by cylinder:
 
-* **Cylinders** ``d_k = (k + 1/2) s`` with ``s`` = :data:`SPACING` x the suction radius; on each, lines
-  parallel to the axis ``s`` apart along the circumference (``2 pi d_k / s`` of them): a square
-  lattice of lines ``s`` apart in the robot's cylindrical coordinates, every point of the reachable
-  volume within ``s / sqrt(2)`` of one.
+* **Cylinders** ``d_k = k s`` with ``s`` = :data:`SPACING` x the suction radius (the first the axis
+  itself, one line); on each, lines parallel to the axis ``s`` apart along the circumference
+  (``2 pi d_k / s`` of them): a square lattice of lines ``s`` apart in the robot's cylindrical
+  coordinates, every point of the reachable volume within ``s / sqrt(2)`` of one.
 * **Passes** are the stretches of a line along which the tip stays inside the margin-shrunk volume
   and the robot stays valid (limits, tube inside the allowed volume, obstacles), by the suction
   rule of :func:`.metrics.moves_keep_margin` (a quarter voxel apart, each sample's cube inside): a
@@ -33,8 +33,8 @@ from .metrics import _cube_inside, moves_keep_margin
 from .workspace import Workspace
 
 #: Line spacing over the suction radius: sqrt(2) leaves no gap between four lines' balls; a little
-#: less keeps the voxels at a lattice cell's centre (measured: 1.4 sweeps 2-3 % less in passes than 1.2
-#: and the cleanup takes it back in more time than it saved).
+#: less keeps the voxels at a lattice cell's centre (1.1 and 1.5 measured on case3, case5 and case7 at
+#: 2 and 3 mm: neither better, within the greedy path's noise).
 SPACING = 1.3
 #: A pass shorter than this (mm) is left to the greedy cleanup: a short line costs its turns.
 MIN_PASS_MM = 1.0
@@ -58,7 +58,8 @@ def cylinder_radii(max_radial_mm: float, spacing_mm: float) -> np.ndarray:
 
 def passes_on_cylinder(ws: Workspace, d_mm: float, alphas: np.ndarray, l1_range: tuple[float, float]) -> list:
     """The passes on the cylinder of radius ``d_mm`` along the lines at rotations ``alphas`` (rad):
-    ``(alpha, l1_start, l1_end)`` per stretch of consecutive valid samples, in line order."""
+    ``(alpha, l1_start, l1_end, l2)`` (rad, mm, mm, mm) per stretch of consecutive valid samples, in line
+    order."""
     robot = ws.robot
     k = robot.kappa
     if d_mm * k >= 2.0:
@@ -80,23 +81,25 @@ def passes_on_cylinder(ws: Workspace, d_mm: float, alphas: np.ndarray, l1_range:
     ok[ok] = ws.valid(q[ok])
     ok = ok.reshape(L1.shape)
     found = []
-    for j, a in enumerate(alphas):
+    for j in range(len(alphas)):
         col = np.concatenate([[False], ok[:, j], [False]])
         edges = np.nonzero(np.diff(col.astype(np.int8)))[0]
         for s, e in zip(edges[::2], edges[1::2]):
-            found.append([float(a), float(l1[s]), float(l1[e - 1])])
+            found.append([j, float(l1[s]), float(l1[e - 1])])
     # the suction rule on the pass as the robot runs it (its own samples): trim the ends until it holds
     out = []
     for _ in range(4):
         found = [f for f in found if f[2] - f[1] >= MIN_PASS_MM]
         if not found:
             break
-        qa = robot.config(np.array([f[1] for f in found]), np.full(len(found), l2), np.array([f[0] for f in found]))
-        qb = robot.config(np.array([f[2] for f in found]), np.full(len(found), l2), np.array([f[0] for f in found]))
+        a = alphas[[f[0] for f in found]]
+        qa = robot.config(np.array([f[1] for f in found]), np.full(len(found), l2), a)
+        qb = robot.config(np.array([f[2] for f in found]), np.full(len(found), l2), a)
         keeps = moves_keep_margin(ws, qa, qb)
-        out += [(a, la, lb, l2) for (a, la, lb), k in zip(found, keeps) if k]
-        found = [[a, la + step, lb - step] for (a, la, lb), k in zip(found, keeps) if not k]
-    return sorted(out, key=lambda p: (list(alphas).index(p[0]), p[1]))
+        out += [(j, la, lb) for (j, la, lb), k in zip(found, keeps) if k]
+        found = [[j, la + step, lb - step] for (j, la, lb), k in zip(found, keeps) if not k]
+    # the trimmed passes were found in later rounds: back into line order
+    return [(float(alphas[j]), la, lb, l2) for j, la, lb in sorted(out)]
 
 
 def sweep_path(ws: Workspace, cand: Candidates, radius_mm: float) -> np.ndarray:
