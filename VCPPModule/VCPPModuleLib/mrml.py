@@ -249,17 +249,30 @@ def store_plan(text_node, doc: PlanDocument) -> None:
     text_node.SetText(doc.dumps())
 
 
+#: text node ID -> (its modification time, the document read from it): the live robot view (every poll)
+#: and the waypoint slider (every step) read the plan again and again; a plan of 20 000 waypoints is
+#: megabytes of JSON
+_READ_PLANS: dict[str, tuple[int, PlanDocument]] = {}
+
+
 def stored_plan(text_node) -> PlanDocument:
-    """The plan document kept in a text node by :func:`store_plan`, validated."""
+    """The plan document kept in a text node by :func:`store_plan`, validated (read once per change
+    of the node; the document returned is shared: do not modify it)."""
     import json
 
     if text_node is None or not text_node.GetText():
         raise VCPPError("there is no plan in the scene yet: plan first")
+    key, mtime = text_node.GetID() or text_node.GetName(), text_node.GetMTime()
+    known = _READ_PLANS.get(key)
+    if known is not None and known[0] == mtime:
+        return known[1]
     try:
         raw = json.loads(text_node.GetText())
     except ValueError as exc:
         raise VCPPError(f"the plan kept in '{text_node.GetName()}' is damaged ({exc}): plan again") from None
-    return PlanDocument.from_dict(raw, text_node.GetName())
+    doc = PlanDocument.from_dict(raw, text_node.GetName())
+    _READ_PLANS[key] = (mtime, doc)
+    return doc
 
 
 def show_plan(scene, result, waypoint: int = -1, prefix: str = "VCPP") -> dict:
