@@ -141,6 +141,13 @@ def test_plan_shown_in_the_scene_and_curve_through_slicers_markups_storage(tmp_p
     # the plan document is kept in the scene and reads back exactly
     doc = mm.stored_plan(nodes["plan"])
     assert np.array_equal(doc.q, res.plan.q) and doc.request == res.request
+    # read once per change of the node: the same document until the text changes, then the new one
+    assert mm.stored_plan(nodes["plan"]) is doc
+    shorter = replace(doc, kind=doc.kind[:5], q=doc.q[:5], tip_ras=doc.tip_ras[:5], voxel=doc.voxel[:5],
+                      swept=None, suction=None)
+    mm.store_plan(nodes["plan"], shorter)
+    assert len(mm.stored_plan(nodes["plan"])) == 5
+    mm.store_plan(nodes["plan"], doc)
     # a second planner gets nodes of its own
     other = plan_prepared(res.request, res.prepared, replace(res.request.params, planner="layered"))
     nodes3 = mm.show_plan(scene, other)
