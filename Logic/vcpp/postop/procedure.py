@@ -203,7 +203,7 @@ def run_procedure(request: PlanRequest, out_dir: str | os.PathLike, rounds: int 
             if exhausted is None:
                 result = rr.result
                 continue
-            nxt = _next_trajectory(request, doc, post, t_frame, pre, cone_deg) if used < trajectories else None
+            nxt = _next_trajectory(request, doc, post, t_frame, cone_deg) if used < trajectories else None
             if nxt is None:
                 stop = exhausted if used >= trajectories else f"{exhausted}; no other trajectory through the burr hole adds enough"
                 break
@@ -216,7 +216,7 @@ def run_procedure(request: PlanRequest, out_dir: str | os.PathLike, rounds: int 
     return proc
 
 
-def _next_trajectory(request: PlanRequest, doc, post, post_to_pre, pre, cone_deg: float):
+def _next_trajectory(request: PlanRequest, doc, post, post_to_pre, cone_deg: float):
     """The plan of the trajectory re-angled through the burr hole that reaches the most of the residual
     the new CT shows (its cavity is not brain: the margin is not kept from it), or None."""
     from dataclasses import replace as _replace
