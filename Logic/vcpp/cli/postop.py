@@ -50,7 +50,7 @@ def cmd_replan(args) -> int:
     from ..outputs.files import write_outputs
     from ..link.set_execution import current_member
     from ..plan.document import load_plan
-    from ..plan.plan_set import is_plan_set, load_plan_set
+    from ..plan.plan_set import is_plan_set
     from ..planning.pipeline import warm_up
     from ..postop.replan import current_q_from_journal, replan
 
@@ -59,9 +59,8 @@ def cmd_replan(args) -> int:
     if is_plan_set(args.plan):
         # a set: the robot is on the last plan whose journal says it moved; that plan's trajectory,
         # tube and registration are the re-plan's
-        k, n, journal = current_member(args.plan)
-        pset, plans = load_plan_set(args.plan)
-        doc = plans[k - 1]
+        k, plans, journal = current_member(args.plan)
+        doc, n = plans[k - 1], len(plans)
         if args.q is None and not args.journal and journal is not None:
             args.journal = str(journal)
         print(f"re-planning with trajectory {k} of the set's {n} (the last its journals say the robot ran); "

@@ -33,9 +33,10 @@ def journal_of(set_path: str | os.PathLike, k: int) -> Path:
     return Path(set_path).parent / f"journal_{k}.jsonl"
 
 
-def current_member(set_path: str | os.PathLike) -> tuple[int, int, Optional[Path]]:
+def current_member(set_path: str | os.PathLike) -> tuple[int, list, Optional[Path]]:
     """Which plan of the set the robot is on: the last one whose journal records a reached waypoint
-    (1-based), the number of plans, and that journal (None, and plan 1, before anything ran)."""
+    (1-based), the set's plans (read and checked), and that journal (None, and plan 1, before anything
+    ran)."""
     from ..plan.journal import read_journal
 
     pset, plans = load_plan_set(set_path)
@@ -44,7 +45,7 @@ def current_member(set_path: str | os.PathLike) -> tuple[int, int, Optional[Path
         path = journal_of(set_path, k)
         if path.exists() and read_journal(path, doc.plan_id).reached:
             current, journal = k, path
-    return current, len(plans), journal
+    return current, plans, journal
 
 
 def run_plan_set(set_path: str | os.PathLike, host: str, port: int, resume: bool = False,
