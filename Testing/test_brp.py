@@ -349,7 +349,10 @@ def test_a_stopped_brp_execution_resumes_from_its_journal_each_waypoint_once(pla
     journal = tmp_path / "j.jsonl"
     ex = PlanExecution(plan_file, port=slow.port, journal=journal, protocol="brp").start()
     deadline = time.monotonic() + 30
-    while time.monotonic() < deadline and len(slow.events("reached")) < 5:
+
+    def recorded() -> int:  # what the navigation itself has seen reached (its journal), not the robot's log
+        return journal.read_text().count('"reached"') if journal.exists() else 0
+    while time.monotonic() < deadline and recorded() < 5:
         time.sleep(0.02)
     ex.stop()
     first = ex.wait(20)
