@@ -311,7 +311,7 @@ def test_execute_stops_cleanly_when_a_brp_robot_reports_an_error(plan_file, brp_
 
 
 def test_stop_during_a_brp_execution_sends_stop(plan_file, controller):
-    ctl = controller("--time-scale", "0.05")
+    ctl = controller("--time-scale", "0.02")
     ex = PlanExecution(plan_file, port=ctl.port, protocol="brp").start()
     deadline = time.monotonic() + 30
     while time.monotonic() < deadline and len(ctl.events("reached")) < 3:

@@ -178,7 +178,7 @@ def test_progress_without_a_terminal_is_a_few_lines(plan_file, controller, proto
 
 
 def test_watchdog_halts_the_robot_when_the_navigation_freezes(plan_file, controller, tmp_path):
-    ctl = controller("--time-scale", "0.05")
+    ctl = controller("--time-scale", "0.02")
     journal = tmp_path / "j.jsonl"
     proc = subprocess.Popen([sys.executable, "-m", "vcpp", "execute", str(plan_file), "--port", str(ctl.port),
                              "--journal", str(journal), "--quiet"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
@@ -188,12 +188,15 @@ def test_watchdog_halts_the_robot_when_the_navigation_freezes(plan_file, control
         while time.monotonic() < deadline and (not journal.exists() or len(_reached(journal)) < 3):
             time.sleep(0.05)
         proc.send_signal(signal.SIGSTOP)  # the navigation freezes (no keep-alive, nothing read)
-        time.sleep(2.5)
+        frozen_at = time.monotonic()
+        halts = []
+        while time.monotonic() < frozen_at + 30 and not halts:  # the watchdog's period is 1 s
+            time.sleep(0.05)
+            halts = [e for e in ctl.events("halt") if e.get("reason") == "watchdog"]
+        assert halts and time.monotonic() - frozen_at > 0.9  # not before the watchdog's period
         n_then = len(ctl.events("reached"))
-        time.sleep(1.5)
+        time.sleep(1.0)
         assert len(ctl.events("reached")) == n_then  # halted: nothing moves while the navigation is frozen
-        halts = [e for e in ctl.events("halt") if e.get("reason") == "watchdog"]
-        assert halts
     finally:
         proc.send_signal(signal.SIGCONT)
         out, err = proc.communicate(timeout=30)
@@ -267,7 +270,7 @@ def _crash_controller_mid_plan(plan_file, tmp_path, keep_state: bool):
     """Execute; kill -9 the controller after 20 waypoints; restart it on the same port (with its
     state file or without); return the report and the two controllers."""
     state = ["--state", str(tmp_path / "robot-state.json")] if keep_state else []
-    c1 = Controller(tmp_path, "--time-scale", "0.02", *state)
+    c1 = Controller(tmp_path, "--time-scale", "0.005", *state)
     ex = PlanExecution(plan_file, port=c1.port, journal=tmp_path / "j.jsonl", reconnect_for_s=30).start()
     try:
         deadline = time.monotonic() + 60
@@ -321,8 +324,10 @@ def test_a_second_navigation_waits_for_the_robot_and_gives_up_saying_why(plan_fi
     ctl = controller("--time-scale", "0.02")
     first = PlanExecution(plan_file, port=ctl.port).start()
     try:
-        time.sleep(1.0)
-        second = PlanExecution(plan_file, port=ctl.port, reconnect_for_s=2.0).run()
+        deadline = time.monotonic() + 30
+        while time.monotonic() < deadline and not ctl.events("reached"):  # the first one drives the robot
+            time.sleep(0.02)
+        second = PlanExecution(plan_file, port=ctl.port, reconnect_for_s=1.0).run()
         # BUSY is retried (it may be our own half-open link) until the reconnect budget is spent
         assert second.outcome == "failed" and "serves another navigation" in second.message
         assert second.reconnects >= 2 and second.reached == 0

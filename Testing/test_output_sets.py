@@ -78,7 +78,7 @@ def test_interrupted_at_random_instants_all_old_or_all_new(tmp_path):
 
 
 def test_the_files_are_written_again_from_plan_json_alone(tmp_path):
-    first = subprocess.run(vcpp("plan", *CASE, "--planner", "aspiration", "--out", tmp_path / "a"),
+    first = subprocess.run(vcpp("plan", *CASE, "--planner", "aspiration", "--no-picture", "--out", tmp_path / "a"),
                            capture_output=True, text=True)
     assert first.returncode == 0, first.stderr
     again = subprocess.run(vcpp("outputs", tmp_path / "a" / "plan.json", "--out", tmp_path / "b"),

@@ -143,7 +143,8 @@ def test_warnings_for_an_entry_inside_and_a_target_outside(tmp_path):
     assert any("target lies outside the hematoma" in w for w in res.warnings)
     assert len(res.plan) > 0  # the plan is still made, with the longest run of the axis
     r = subprocess.run([sys.executable, "-m", "vcpp", "plan", req.input, "--entry=" + ",".join(map(str, inside)),
-                        "--target=" + ",".join(map(str, req.target_ras)), "--margin", "2", "--out", str(tmp_path)],
+                        "--target=" + ",".join(map(str, req.target_ras)), "--margin", "2", "--no-picture",
+                        "--out", str(tmp_path)],
                        capture_output=True, text=True)
     assert r.returncode == 0 and "entry point lies inside the hematoma" in r.stderr
 

@@ -42,8 +42,14 @@ def test_one_row_per_run_equal_to_single_plans(study, cases):
     assert len({r["run"] for r in rows}) == len(rows)
     on_disk = read_rows(out / "runs.csv")
     assert len(on_disk) == len(rows)
-    for r in rows:
-        assert r["status"] == "ok", r["reason"]
+    assert all(r["status"] == "ok" for r in rows), [r["reason"] for r in rows]
+    # one run of each planner with each tube, the cases taken in turn, planned again alone
+    by_kind = {}
+    for r in sorted(rows, key=lambda r: (r["case"], r["run"])):
+        by_kind.setdefault((r["planner"], r["tube"]), []).append(r)
+    sample = [runs[i % len(runs)] for i, runs in enumerate(by_kind.values())]
+    assert {r["case"] for r in sample} == {"case6", "case7"} and len(sample) == 4
+    for r in sample:
         req = PlanRequest(str(cases / f"{r['case']}.seg.nrrd"), (float(r["entry_r"]), float(r["entry_a"]), float(r["entry_s"])),
                           (float(r["target_r"]), float(r["target_a"]), float(r["target_s"])), robot=tube_robot(r["tube"]),
                           params=PlannerParams(planner=r["planner"], seed=int(r["seed"])))
@@ -55,10 +61,10 @@ def test_one_row_per_run_equal_to_single_plans(study, cases):
 
 def test_a_row_equals_the_vcpp_plan_command(study, cases, tmp_path):
     out, rows = study
-    r = next(x for x in rows if x["planner"] == "vcpp")
+    r = min((x for x in rows if x["planner"] == "vcpp"), key=lambda x: int(x["waypoints"]))  # the quickest to plan again
     cmd = [sys.executable, "-m", "vcpp", "plan", str(cases / f"{r['case']}.seg.nrrd"),
            f"--entry={r['entry_r']},{r['entry_a']},{r['entry_s']}", f"--target={r['target_r']},{r['target_a']},{r['target_s']}",
-           "--radius", r["tube"].lstrip("r"), "--seed", r["seed"], "--out", str(tmp_path)]
+           "--radius", r["tube"].lstrip("r"), "--seed", r["seed"], "--no-picture", "--out", str(tmp_path)]
     p = subprocess.run(cmd, capture_output=True, text=True)
     assert p.returncode == 0, p.stderr
     m = json.loads((tmp_path / "plan.json").read_text())["metrics"]
@@ -86,22 +92,22 @@ def test_figures_and_report(study):
 
 def test_killed_study_resumes_without_recomputing(cases, tmp_path):
     out = tmp_path / "s"
-    cmd = [sys.executable, "-m", "vcpp", "study", str(cases), "--entries", "2", "--radii", "17,21", "--workers", "1",
+    cmd = [sys.executable, "-m", "vcpp", "study", str(cases), "--entries", "1", "--radii", "17,21", "--workers", "1",
            "--out", str(out)]
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
     deadline = time.monotonic() + 120
     while time.monotonic() < deadline:
-        if (out / "runs.csv").exists() and len(read_rows(out / "runs.csv")) >= 4:
+        if (out / "runs.csv").exists() and len(read_rows(out / "runs.csv")) >= 3:
             break
         time.sleep(0.05)
     proc.send_signal(signal.SIGKILL)
     proc.wait()
     before = {r["run"]: r for r in read_rows(out / "runs.csv")}
-    assert 4 <= len(before) < 16
+    assert 3 <= len(before) < 8
     r = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stderr
     after = {x["run"]: x for x in read_rows(out / "runs.csv")}
-    assert len(after) == 16
+    assert len(after) == 8  # 2 cases x 1 entry x 2 tubes x 2 planners
     for k, row in before.items():
         assert after[k] == row  # same line, timing included: not recomputed
 

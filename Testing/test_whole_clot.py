@@ -82,8 +82,9 @@ def test_the_command_line_reports_the_whole_clot_and_names_what_is_left_out(two_
     far_ml = len(far_ras) / 1000
     traj = ["--entry=" + ",".join(map(str, entry)), "--target=" + ",".join(map(str, target))]
     r = subprocess.run([sys.executable, "-m", "vcpp", "plan", str(path), *traj, "--margin", "2", "--planner",
-                        "aspiration", "--out", str(tmp_path / "out")], capture_output=True, text=True)
+                        "aspiration", "--no-picture", "--out", str(tmp_path / "out")], capture_output=True, text=True)
     assert r.returncode == 0, r.stderr
+    assert not (tmp_path / "out" / "path.png").exists() and "path.png" not in r.stdout  # asked for none
     assert f"{far_ml:.1f} ml of the clot lies in 1 piece this trajectory does not reach" in r.stdout
     # the headline is what the plan removes of the whole clot; the voxels it stops at are named as such
     assert "aspiration: whole clot" in r.stdout and "voxels stopped at (paper's coverage)" in r.stdout

@@ -31,10 +31,11 @@ class PlannedFiles:
 
 def plan_and_write(request: PlanRequest, planners: list[str], out_dir: str | os.PathLike,
                    tube_at: Optional[list[int]] = None, progress: Optional[ProgressReporter] = None,
-                   replace_existing: bool = False) -> PlannedFiles:
+                   replace_existing: bool = False, picture: bool = True) -> PlannedFiles:
     """Prepare once, plan with every named planner, write each plan's files into ``out_dir``
     (prefixed by the planner's name when there are several) and, for several, one picture
-    of all paths side by side. ``progress`` is told of every step (planning and each file).
+    of all paths side by side (no picture with ``picture=False``: a batch that looks at the
+    numbers saves the second or so a picture costs). ``progress`` is told of every step.
 
     The files are one output set: staged beside ``out_dir`` and swapped in at the end (see
     :func:`vcpp.atomic.staged_folder`); ``out_dir`` is checked before any planning, and an earlier
@@ -45,7 +46,7 @@ def plan_and_write(request: PlanRequest, planners: list[str], out_dir: str | os.
 
     check_output_folder(out_dir, replace_existing)  # before the planning, not after it
     report = progress or ProgressReporter(enabled=False)
-    painter = Painter()  # loads matplotlib beside the planning, draws beside the other files
+    painter = Painter() if picture else None  # loads matplotlib beside the planning, draws beside the other files
     try:
         results, warm_s = _plan_all(request, planners, report)
         if all(len(r.plan) == 0 for r in results):  # a plan that reaches nothing is no plan: nothing is written
@@ -56,7 +57,8 @@ def plan_and_write(request: PlanRequest, planners: list[str], out_dir: str | os.
         with staged_folder(out_dir, replace_existing) as stage:
             made = _write_all(results, planners, stage, tube_at, report, warm_s, painter)
     finally:
-        painter.cancel()
+        if painter is not None:
+            painter.cancel()
     # the files by their final names, once the set is in place
     moved = [{k: final / v.name for k, v in files.items()} for files in made.files]
     return PlannedFiles(made.results, moved, None if made.overview_picture is None else final / made.overview_picture.name)
@@ -87,7 +89,8 @@ def _write_all(results: list, planners: list[str], out: Path, tube_at: Optional[
     written = []
     # one picture: the path of one plan, or all planners side by side
     picture = out / ("path.png" if len(results) == 1 else "planners.png")
-    painter.draw(picture, results, None if len(results) == 1 else planners)
+    if painter is not None:
+        painter.draw(picture, results, None if len(results) == 1 else planners)
     for n, r in enumerate(results):
         r.timing["warm_up_s"] = warm_s  # beside, never inside, planning_time_s
         prefix = f"{r.plan.params.planner}_" if len(results) > 1 else ""
@@ -97,13 +100,14 @@ def _write_all(results: list, planners: list[str], out: Path, tube_at: Optional[
             report.update(base + done, steps, f"writing {what} ({name})", force=True)
 
         written.append(write_outputs(r, out, tube_at=tube_at, picture=False, prefix=prefix, progress=tell))
-    report.update(steps - 1, steps, "picture", force=True)
-    painter.wait()
     overview = None
-    if len(results) == 1:
-        written[0]["picture"] = picture
-    else:
-        overview = picture
+    if painter is not None:
+        report.update(steps - 1, steps, "picture", force=True)
+        painter.wait()
+        if len(results) == 1:
+            written[0]["picture"] = picture
+        else:
+            overview = picture
     report.update(steps, steps, "done", force=True)
     report.close()
     return PlannedFiles(results, written, overview)

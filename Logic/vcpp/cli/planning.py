@@ -139,7 +139,7 @@ def cmd_plan(args) -> int:
     planners = planners_arg(args.planner)
     request = request_from_args(args, planners[0])
     made = plan_and_write(request, planners, args.out, tube_at=args.tube_at, progress=ProgressReporter(),
-                          replace_existing=args.force)
+                          replace_existing=args.force, picture=args.picture)
     _print_made(made, planners)
     names = [r.plan.params.planner for r in made.results]
     if "vcpp" in names and "layered" in names:
@@ -424,4 +424,6 @@ def register(command) -> None:
 def _add_plan_outputs(p) -> None:
     p.add_argument("--tube-at", type=int, action="append",
                    help="waypoint index to draw the tube at in path.vtp (repeatable; default the first and last)")
+    p.add_argument("--no-picture", dest="picture", action="store_false",
+                   help="write no path.png (a batch that reads the numbers saves about a second per plan)")
     add_output(p)

@@ -63,10 +63,14 @@ def plot_plans(path: str | os.PathLike, results: list, titles: list[str] | None 
     from matplotlib.lines import Line2D
     from matplotlib.patches import Patch
 
-    fig = plt.figure(figsize=(15, 5.2 * len(results) + 0.5), dpi=100, layout="constrained")
-    rows = fig.subfigures(len(results), 1, squeeze=False)[:, 0]
+    # a fixed layout (inches): matplotlib's constrained layout took 40 % of the drawing time
+    height = 5.2 * len(results) + 0.5
+    fig = plt.figure(figsize=(15, height), dpi=100)
+    rows = fig.subfigures(len(results), 1, squeeze=False, hspace=0)[:, 0]
     for row, res in enumerate(results):
-        axes_row = rows[row].subplots(1, 3)
+        legend_room = 0.5 * len(results) / height if row == len(results) - 1 else 0.0  # 0.5 in for the legend
+        axes_row = rows[row].subplots(1, 3, gridspec_kw=dict(left=0.05, right=0.93, bottom=0.1 + legend_room,
+                                                               top=0.9, wspace=0.28))
         ws = res.prepared.workspace
         p = res.plan
         via = np.array([k == "via" for k in p.kind]) if len(p) else np.zeros(0, bool)
@@ -106,13 +110,14 @@ def plot_plans(path: str | os.PathLike, results: list, titles: list[str] | None 
                            fontsize=11, fontweight="bold")
         if len(p) > 1:
             sm = plt.cm.ScalarMappable(norm=norm, cmap="viridis")
-            cb = rows[row].colorbar(sm, ax=list(axes_row), fraction=0.02, pad=0.01)
+            bottom, top = axes_row[0].get_position().y0, axes_row[0].get_position().y1
+            cb = rows[row].colorbar(sm, cax=rows[row].add_axes((0.945, bottom, 0.012, top - bottom)))
             cb.set_label("waypoint (visiting order)")
     handles = [Patch(color="#ecd2bd", label="hematoma"), Patch(color="#d6a77f", label="safety-margin volume (tip targets)"),
                Line2D([], [], color=plt.cm.viridis(0.6), marker="o", markersize=4, label="waypoints (colour: order)"),
                Line2D([], [], color="#888888", marker="x", linestyle="", label="via (inner tube sheathed)"),
                Line2D([], [], marker="*", color="red", markeredgecolor="k", linestyle="", markersize=11, label="start")]
-    fig.legend(handles=handles, loc="outside lower center", ncol=5, frameon=False, fontsize=9)
+    fig.legend(handles=handles, loc="lower center", ncol=5, frameon=False, fontsize=9)
     write_with(path, lambda tmp: fig.savefig(tmp, format="png"), suffix=".png")
     plt.close(fig)
 

@@ -88,12 +88,21 @@ def _inside(parts: list[Ellipsoid], pts: np.ndarray, scale: float, center: np.nd
 
 
 def _unit_volume(parts: list[Ellipsoid]) -> tuple[float, np.ndarray]:
-    """Volume (unit^3) and centroid of the unit shape, on a fine grid."""
+    """Volume (unit^3) and centroid of the unit shape, on a fine grid (0.03 units)."""
     h = 0.03
     ax = np.arange(-2.2, 2.2 + h, h)
-    g = np.stack(np.meshgrid(ax, ax, ax, indexing="ij"), axis=-1).reshape(-1, 3)
-    inside = _inside(parts, g, 1.0, np.zeros(3))
-    return float(inside.sum() * h**3), g[inside].mean(axis=0)
+    inside = np.zeros((len(ax),) * 3, dtype=bool)
+    for e in parts:
+        # each ellipsoid tested only on the grid block of its bounding box (half-widths: the row
+        # norms of its axes matrix), padded by two cells: the same cells as testing them all
+        half = np.linalg.norm(np.linalg.inv(e.axes_inv), axis=1)
+        lo = np.searchsorted(ax, e.center - half - 2 * h)
+        hi = np.searchsorted(ax, e.center + half + 2 * h)
+        block = np.ix_(*(ax[a:b] for a, b in zip(lo, hi)))
+        u = [sum(e.axes_inv[r, c] * (block[c] - e.center[c]) for c in range(3)) for r in range(3)]
+        inside[lo[0]:hi[0], lo[1]:hi[1], lo[2]:hi[2]] |= u[0] ** 2 + u[1] ** 2 + u[2] ** 2 <= 1.0
+    idx = np.argwhere(inside)
+    return float(len(idx) * h**3), ax[idx].mean(axis=0)
 
 
 def ray_exit_ellipsoid(origin: np.ndarray, direction: np.ndarray, semi: np.ndarray) -> np.ndarray:
