@@ -82,10 +82,11 @@ def free_port() -> int:
     return port
 
 
-@pytest.fixture(scope="module")
+@pytest.fixture(scope="session")
 def plan_file(tmp_path_factory):
     """A real plan of the smallest shipped case with a 7 mm margin (546 waypoints: enough for every
-    link scenario, a third of the messages of the 5 mm plan)."""
+    link scenario, a third of the messages of the 5 mm plan). Planned once per test process: no test
+    writes to it (journals go to each test's own folder)."""
     from vcpp.outputs.files import write_outputs
     from vcpp.plan.document import PlanRequest
     from vcpp.planning.pipeline import run_plan

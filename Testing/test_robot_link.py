@@ -78,9 +78,9 @@ def test_killed_client_resumes_from_its_journal(plan_file, controller, tmp_path)
 
 
 def test_stall_is_noticed_and_survived(plan_file, controller):
-    ctl = controller("--time-scale", "0", "--stall-after", "40", "--stall-seconds", "4")
+    ctl = controller("--time-scale", "0", "--stall-after", "40", "--stall-seconds", "2.5")
     t0 = time.monotonic()
-    ex = PlanExecution(plan_file, port=ctl.port, silence_s=1.5)
+    ex = PlanExecution(plan_file, port=ctl.port, silence_s=1.0)  # the stall outlasts the silence it tolerates
     report = ex.run()
     assert report.outcome == "done" and report.reconnects >= 1
     assert_each_once_in_order(ctl, waypoint_count(plan_file))
@@ -105,7 +105,7 @@ def test_refused_target_fails_cleanly_with_the_robot_stopped(plan_file, controll
 
 
 def test_stop_halts_the_robot(plan_file, controller):
-    ctl = controller("--time-scale", "0.02")
+    ctl = controller("--time-scale", "0.005")
     ex = PlanExecution(plan_file, port=ctl.port).start()
     deadline = time.monotonic() + 30
     while time.monotonic() < deadline and ex.last < 5:
@@ -176,7 +176,7 @@ def test_header_version_2_when_asked_and_the_controller_answers_in_kind(plan_fil
 def test_no_controller_fails_fast_with_a_clear_message(plan_file):
     port = free_port()  # nothing listens there
     t0 = time.monotonic()
-    report = PlanExecution(plan_file, port=port, connect_timeout=1.0).run()
+    report = PlanExecution(plan_file, port=port, connect_timeout=0.3).run()
     assert report.outcome == "failed" and "cannot reach the robot controller" in report.message
     assert report.reached == 0 and time.monotonic() - t0 < 10
 
