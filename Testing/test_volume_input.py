@@ -256,6 +256,28 @@ def run_cli(*args, cwd=None):
     return subprocess.run([sys.executable, "-m", "vcpp", *map(str, args)], capture_output=True, text=True, cwd=cwd)
 
 
+def run_main(*args, cwd):
+    """``vcpp.cli.main`` (what the ``vcpp`` program runs) in this process, from ``cwd``: its exit code and
+    what it printed, as :func:`run_cli` gives them (without the half second of a new process's imports)."""
+    import contextlib
+    import io
+    import os
+
+    from vcpp.cli import main
+
+    out, err, here = io.StringIO(), io.StringIO(), os.getcwd()
+    os.chdir(cwd)
+    try:
+        with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+            try:
+                code = main([str(a) for a in args])
+            except SystemExit as exc:  # argparse's own errors
+                code = exc.code
+    finally:
+        os.chdir(here)
+    return subprocess.CompletedProcess(args, code, out.getvalue(), err.getvalue())
+
+
 def test_cli_info_json():
     r = run_cli("info", PHANTOMS / "case5.seg.nrrd", "--json")
     assert r.returncode == 0, r.stderr
@@ -312,8 +334,10 @@ def test_cli_bad_input_is_one_line_exit_2_and_no_output(tmp_path, args, fragment
              "{seg}": PHANTOMS / "case7.seg.nrrd", "{out}": tmp_path / "out",
              "{traj}": PHANTOMS / "case7.trajectory.mrk.json", "{zero}": tmp_path / "zero.nrrd",
              "{cases}": tmp_path / "cases", "{busy}": str(busy.getsockname()[1]), "{ct}": tmp_path / "ct.nrrd"}
+    # a new process for two of them (what a user's shell runs), the others through the same main()
+    run = run_cli if fragment in ("does not exist", "reaches no voxel") else run_main
     try:
-        r = run_cli(*[subst.get(a, a) for a in args], cwd=tmp_path)
+        r = run(*[subst.get(a, a) for a in args], cwd=tmp_path)
     finally:
         busy.close()
     assert r.returncode == 2
