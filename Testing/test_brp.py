@@ -345,7 +345,7 @@ def test_the_controller_announces_the_extension_and_auto_uses_it(plan_file, cont
 
 def test_a_stopped_brp_execution_resumes_from_its_journal_each_waypoint_once(plan_file, controller, tmp_path):
     state = str(tmp_path / "robot.json")
-    slow = controller("--time-scale", "0.005", "--state", state)
+    slow = controller("--time-scale", "0.02", "--state", state)
     journal = tmp_path / "j.jsonl"
     ex = PlanExecution(plan_file, port=slow.port, journal=journal, protocol="brp").start()
     deadline = time.monotonic() + 30

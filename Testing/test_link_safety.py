@@ -178,7 +178,8 @@ def test_progress_without_a_terminal_is_a_few_lines(plan_file, controller, proto
 
 
 def test_watchdog_halts_the_robot_when_the_navigation_freezes(plan_file, controller, tmp_path):
-    ctl = controller("--time-scale", "0.02")
+    # slow enough that the targets already sent outlast the watchdog's 1 s (it guards a moving robot)
+    ctl = controller("--time-scale", "0.05")
     journal = tmp_path / "j.jsonl"
     proc = subprocess.Popen([sys.executable, "-m", "vcpp", "execute", str(plan_file), "--port", str(ctl.port),
                              "--journal", str(journal), "--quiet"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,

@@ -105,7 +105,7 @@ def test_refused_target_fails_cleanly_with_the_robot_stopped(plan_file, controll
 
 
 def test_stop_halts_the_robot(plan_file, controller):
-    ctl = controller("--time-scale", "0.005")
+    ctl = controller("--time-scale", "0.02")
     ex = PlanExecution(plan_file, port=ctl.port).start()
     deadline = time.monotonic() + 30
     while time.monotonic() < deadline and ex.last < 5:
