@@ -94,7 +94,7 @@ def _unit_volume(parts: list[Ellipsoid]) -> tuple[float, np.ndarray]:
     inside = np.zeros((len(ax),) * 3, dtype=bool)
     for e in parts:
         # each ellipsoid tested only on the grid block of its bounding box (half-widths: the row
-        # norms of its axes matrix), padded by two cells: the same cells as testing them all
+        # norms of its axes matrix), padded by two cells: no cell outside it can be inside
         half = np.linalg.norm(np.linalg.inv(e.axes_inv), axis=1)
         lo = np.searchsorted(ax, e.center - half - 2 * h)
         hi = np.searchsorted(ax, e.center + half + 2 * h)
