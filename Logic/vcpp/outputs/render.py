@@ -222,7 +222,7 @@ def _warm_matplotlib() -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig = plt.figure(figsize=(1, 1), dpi=20, layout="constrained")
+    fig = plt.figure(figsize=(1, 1), dpi=20)
     ax = fig.add_subplot()
     ax.set_title("x")
     ax.scatter([0], [0], c=[0], cmap="viridis")
