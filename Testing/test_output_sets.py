@@ -42,7 +42,9 @@ def test_a_folder_of_other_files_is_never_replaced(tmp_path):
 
 def test_interrupted_at_random_instants_all_old_or_all_new(tmp_path):
     out = tmp_path / "out"
-    first = subprocess.run(vcpp("plan", *CASE, "--planner", "aspiration", "--out", out), capture_output=True, text=True)
+    # the earlier plan without its picture (the set is what plan.json, the CSV and the curve say)
+    first = subprocess.run(vcpp("plan", *CASE, "--planner", "aspiration", "--no-picture", "--out", out),
+                           capture_output=True, text=True)
     assert first.returncode == 0, first.stderr
     old = set_of(out)
     # an earlier plan is replaced only with --force: without it, one line and the folder untouched
