@@ -182,10 +182,10 @@ def test_headless_batch_script_plans_a_folder(tmp_path):
     assert r.returncode == 0, r.stdout + r.stderr
     assert "case6: whole-clot residual" in r.stdout and "case7: whole-clot residual" in r.stdout
     assert (tmp_path / "out" / "case7" / "plan.json").exists()
-    (cases / "case7.trajectory.mrk.json").unlink()  # a broken case: reported, the rest goes on, status 1
+    (cases / "case6.trajectory.mrk.json").unlink()  # a broken case: reported, the rest goes on, status 1
     r = subprocess.run([sys.executable, str(script), "--cases", str(cases), "--out", str(tmp_path / "out2")],
                        capture_output=True, text=True, timeout=300)
-    assert r.returncode == 1 and "case7: FAILED" in r.stderr and "case6: whole-clot residual" in r.stdout
+    assert r.returncode == 1 and "case6: FAILED" in r.stderr and "case7: whole-clot residual" in r.stdout
 
 
 def test_ui_file_has_every_widget_and_parameter_the_module_uses():
