@@ -59,6 +59,7 @@ set(VCPP_LOGIC_SCRIPTS
   vcpp/plan/plan_set.py
   vcpp/planning/__init__.py
   vcpp/planning/aspiration.py
+  vcpp/planning/cover_tour.py
   vcpp/planning/interface.py
   vcpp/planning/layered.py
   vcpp/planning/metrics.py

@@ -57,6 +57,7 @@ from ..plan.document import PlannerParams
 from ..robot.entry import transform_points
 from .metrics import moves_keep_margin, tip_path_points
 from .interface import Candidates, Stops
+from .cover_tour import cover_tour
 from .suction import SuctionGrid
 from .sweeps import sweep_path
 from .workspace import Workspace, motion_instants
@@ -295,10 +296,18 @@ class AspirationPlanner:
         target = cover.covered(cover.voxels_of(cand.tips_ras))
         leave = int(LEAVE_FRACTION * ws.hematoma.voxels)
         extra = beyond_target(ws, cover, cand, target)
-        # the coordinated sweep (passes at full speed), then greedy moves from its end for what it left
+        # the coordinated sweep (passes at full speed), the tour of suction stops for what it left
+        # (cover_tour), then greedy moves from the tour's end for what the tour's moves did not sweep
         passes = sweep_path(ws, cand, cand.aspiration_radius_mm)
-        grown, relocations = grow_path(ws, cover, cand, target, leave, params, extra,
-                                       start=passes[-1] if len(passes) else None, swept=sweep_swept(ws, cover, passes))
+        if len(passes):
+            start = passes[-1]
+        else:
+            start = cand.start_q if cand.start_q is not None else cand.q[cand.start]
+        swept = sweep_swept(ws, cover, passes)
+        tour, n_stops, n_steps = cover_tour(ws, cover, cand, target, swept, start, leave, params.jump_mm)
+        swept = np.union1d(swept, sweep_swept(ws, cover, tour))
+        grown, relocations = grow_path(ws, cover, cand, target, leave, params, extra, start=tour[-1], swept=swept)
+        grown = np.vstack([tour, grown[1:]])
         q = prune_waypoints(ws, cover, grown, target, params.jump_mm)
         n_pass = len(passes)
         if n_pass:
@@ -309,8 +318,9 @@ class AspirationPlanner:
         ijk = np.clip(cover.nearest(tips), 0, np.array(ws.hematoma.shape) - 1)
         direct = np.zeros(max(len(q) - 1, 0), bool)
         direct[:max(n_pass - 1, 0)] = True  # a pass is long by design; every move is still motion-checked
-        how = (f"a coordinated sweep of {n_pass // 2} passes, then a path" if n_pass else "a path")
-        notes = [f"aspiration planner: {how} of {len(grown)} waypoints ({relocations} of them relocations) sweeps "
+        how = (f"a coordinated sweep of {n_pass // 2} passes, then a tour" if n_pass else "a tour")
+        notes = [f"aspiration planner: {how} of {n_stops} suction stops ({n_steps} with a suction step of their own) "
+                 f"and a path of {len(grown) - len(tour)} more waypoints ({relocations} of them relocations) sweeps "
                  f"the {len(target)} voxels within {cand.aspiration_radius_mm:g} mm of a reachable tip but for at most "
                  f"{leave}; {len(q)} waypoints after joining"]
         return Stops(q, tips, ijk, direct=direct, notes=notes)

@@ -1,0 +1,144 @@
+"""The aspiration plan's tail: suction stops covering what the passes leave, in one tour."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy import ndimage
+from scipy.spatial import cKDTree
+
+from conftest import PHANTOMS
+from vcpp.plan.document import PlannerParams, PlanRequest
+from vcpp.planning.aspiration import LEAVE_FRACTION, grow_path, prune_waypoints, sweep_swept
+from vcpp.planning.cover_tour import STEP_MM, cover_tour, shortest_tour
+from vcpp.planning.pipeline import prepare, warm_up
+from vcpp.planning.planner import candidates
+from vcpp.planning.suction import SuctionGrid
+from vcpp.planning.sweeps import sweep_path
+from vcpp.robot.entry import transform_points
+from vcpp.volume.markups import read_trajectory
+
+RADIUS = 3.0  # the suction radius at which the rim holds the most (a quarter of the target on case7)
+
+
+@pytest.fixture(scope="module")
+def case7_tail():
+    warm_up()
+    e, t = read_trajectory(PHANTOMS / "case7.trajectory.mrk.json")
+    req = PlanRequest(str(PHANTOMS / "case7.seg.nrrd"), tuple(e), tuple(t), margin_mm=2.0, aspiration_radius_mm=RADIUS)
+    prep = prepare(req)
+    ws = prep.workspace
+    params = PlannerParams(planner="aspiration")
+    cand = candidates(ws, prep.reach, params, RADIUS)
+    cover = SuctionGrid(ws.hematoma, RADIUS)
+    target = cover.covered(cover.voxels_of(cand.tips_ras))
+    passes = sweep_path(ws, cand, RADIUS)
+    swept = sweep_swept(ws, cover, passes)
+    leave = int(LEAVE_FRACTION * ws.hematoma.voxels)
+    tour, n_stops, n_steps = cover_tour(ws, cover, cand, target, swept, passes[-1], leave, params.jump_mm)
+    return prep, params, cand, cover, target, passes, swept, leave, tour, n_stops, n_steps
+
+
+def _fine(ws, a, b, step=0.25):
+    """An independent sampler of the synchronous move a -> b: the tip at most ``step`` mm apart (RAS)."""
+    rough = ws.robot.fk(ws.robot.interpolate(a, b, np.linspace(0.0, 1.0, 65)))
+    n = 2 + int(np.ceil(np.linalg.norm(np.diff(rough, axis=0), axis=1).sum() / step))
+    return transform_points(ws.robot_to_ras, ws.robot.fk(ws.robot.interpolate(a, b, np.linspace(0.0, 1.0, n))))
+
+
+def _inside_margin(ws, ras):
+    ijk = np.rint(ras @ ws.tips.ras_to_ijk[:3, :3].T + ws.tips.ras_to_ijk[:3, 3]).astype(int)  # nearest voxel
+    ok = np.all((ijk >= 0) & (ijk < np.array(ws.tips.shape)), axis=1)
+    return ok.all() and bool(ws.tips.mask[tuple(ijk.T)].all())
+
+
+def test_the_stops_cover_what_the_passes_left_but_for_the_share_the_plan_may_leave(case7_tail):
+    prep, params, cand, cover, target, passes, swept, leave, tour, n_stops, n_steps = case7_tail
+    ws = prep.workspace
+    # the target by a distance transform: hematoma voxels within the radius of a reachable voxel centre
+    mark = np.zeros(ws.hematoma.shape, bool)
+    mark[tuple(prep.reach.indices[prep.reach.reachable].T)] = True
+    expected = (ndimage.distance_transform_edt(~mark, sampling=ws.hematoma.spacing) <= RADIUS) & ws.hematoma.mask
+    # what the passes swept, by the independent sampler of their suction-on moves and a k-d tree
+    voxels = ws.hematoma.ijk_to_ras_points(np.argwhere(expected))
+    samples = [_fine(ws, a, b) for a, b in zip(passes[:-1], passes[1:]) if _inside_margin(ws, _fine(ws, a, b))]
+    by_passes = cKDTree(np.vstack(samples)).query(voxels)[0] <= RADIUS
+    left = ~by_passes
+    assert left.sum() > 0.15 * len(voxels)  # the rim: what the passes leave is worth a tail of its own
+    # the stops are reachable voxel centres; their balls hold all of it but for the plan's share
+    stops = tour[1:]
+    tips = transform_points(ws.robot_to_ras, ws.robot.fk(stops))
+    in_cand = cKDTree(cand.tips_ras).query(tips)[0]
+    at_stop = in_cand < 1e-6
+    assert at_stop.sum() == n_stops and n_steps == len(stops) - n_stops
+    by_stops = cKDTree(tips[at_stop]).query(voxels[left])[0] <= RADIUS + 1e-9
+    assert (~by_stops).sum() <= leave + 0.002 * len(voxels)  # (the sampler's 0.25 mm against the plan's)
+
+
+def test_every_stop_sweeps_its_ball_with_suction_on_and_a_step_is_a_quarter_millimetre_inside(case7_tail):
+    prep, params, cand, cover, target, passes, swept, leave, tour, n_stops, n_steps = case7_tail
+    ws = prep.workspace
+    robot = ws.robot
+    inside = [_inside_margin(ws, _fine(ws, a, b)) for a, b in zip(tour[:-1], tour[1:])]
+    tips = transform_points(ws.robot_to_ras, robot.fk(tour))
+    at_stop = cKDTree(cand.tips_ras).query(tips)[0] < 1e-6
+    for i in range(1, len(tour)):
+        if at_stop[i]:  # a stop: a move in or out of it keeps the margin (suction on there)
+            assert inside[i - 1] or (i < len(inside) and inside[i]), f"stop {i} is swept with suction off only"
+        else:  # a suction step: a quarter millimetre in one tube's length from the stop before it
+            assert at_stop[i - 1] and inside[i - 1]
+            d1, d2 = (np.abs(x - y) for x, y in zip(robot.lengths(tour[i]), robot.lengths(tour[i - 1])))
+            assert sorted([float(d1), float(d2)]) == pytest.approx([0.0, STEP_MM], abs=1e-9)
+            assert tour[i, 2] == tour[i - 1, 2]
+    assert n_steps > 0 and robot.within_limits(tour).all() and ws.valid(tour).all()
+
+
+def test_the_tour_is_two_opt_optimal_in_move_time_and_no_slower_than_its_sector_order(case7_tail):
+    prep, params, cand, cover, target, passes, swept, leave, tour, n_stops, n_steps = case7_tail
+    ws = prep.workspace
+    robot = ws.robot
+    rng = np.random.default_rng(5)
+    # 24 stops within 6 mm of a reachable tip: every move between them is direct (the jump limit is 15 mm)
+    for centre in rng.permutation(len(cand))[:50]:
+        near = np.nonzero(np.linalg.norm(cand.tips_ras - cand.tips_ras[centre], axis=1) <= 6.0)[0]
+        if len(near) < 24:
+            continue
+        q = cand.q[rng.choice(near, 24, replace=False)]
+        i, j = np.triu_indices(len(q), 1)
+        if ws.motions_valid(q[i], q[j]).all() and not (cand.radial[near] < 1e-6).any():
+            break
+    else:
+        pytest.fail("no set of stops with direct moves found")
+
+    def total(p):
+        return float(robot.move_time(p[:-1], p[1:]).sum())
+
+    order = shortest_tour(ws, q, np.zeros(len(q), bool), params.jump_mm)
+    assert order[0] == 0 and sorted(order) == list(range(len(q)))
+    best = q[order]
+    assert total(best) <= total(q) + 1e-9
+    # local optimality, by brute force over every reversal of the open path (the first stop fixed)
+    for a in range(len(q) - 2):
+        for b in range(a + 2, len(q)):
+            trial = np.concatenate([best[:a + 1], best[a + 1:b + 1][::-1], best[b + 1:]])
+            assert total(trial) >= total(best) - 1e-9
+
+
+def test_the_tail_takes_less_time_than_the_greedy_path_and_sweeps_as_much(case7_tail):
+    """The greedy path grown from the passes' end (the tail before the tour) as the second method."""
+    prep, params, cand, cover, target, passes, swept, leave, tour, n_stops, n_steps = case7_tail
+    ws = prep.workspace
+    greedy, _ = grow_path(ws, cover, cand, target, leave, params, start=passes[-1], swept=swept)
+    greedy = prune_waypoints(ws, cover, greedy, target, params.jump_mm)
+    after = np.union1d(swept, sweep_swept(ws, cover, tour))
+    rest, _ = grow_path(ws, cover, cand, target, leave, params, start=tour[-1], swept=after)
+    tail = prune_waypoints(ws, cover, np.vstack([tour, rest[1:]]), target, params.jump_mm)
+
+    def total(p):
+        return float(ws.robot.move_time(p[:-1], p[1:]).sum())
+
+    def covered(p):
+        return int(np.isin(target, np.union1d(swept, sweep_swept(ws, cover, p))).sum())
+
+    assert total(tail) < 0.75 * total(greedy)
+    assert covered(tail) >= covered(greedy) - 0.002 * len(target)
