@@ -10,7 +10,8 @@ from scipy.spatial import cKDTree
 from conftest import PHANTOMS
 from vcpp.plan.document import PlannerParams, PlanRequest
 from vcpp.planning.aspiration import LEAVE_FRACTION, grow_path, prune_waypoints, sweep_swept
-from vcpp.planning.cover_tour import STEP_MM, cover_tour, shortest_tour
+from vcpp.planning.cover_tour import STEP_MM, cover_tour
+from vcpp.planning.two_opt import shortest_order
 from vcpp.planning.pipeline import prepare, warm_up
 from vcpp.planning.planner import candidates
 from vcpp.planning.suction import SuctionGrid
@@ -113,7 +114,7 @@ def test_the_tour_is_two_opt_optimal_in_move_time_and_no_slower_than_its_sector_
     def total(p):
         return float(robot.move_time(p[:-1], p[1:]).sum())
 
-    order = shortest_tour(ws, q, np.zeros(len(q), bool), params.jump_mm)
+    order, _ = shortest_order(ws, np.stack([q, q], axis=1), np.zeros((len(q), 2), bool), params.jump_mm)
     assert order[0] == 0 and sorted(order) == list(range(len(q)))
     best = q[order]
     assert total(best) <= total(q) + 1e-9
@@ -142,3 +143,36 @@ def test_the_tail_takes_less_time_than_the_greedy_path_and_sweeps_as_much(case7_
 
     assert total(tail) < 0.75 * total(greedy)
     assert covered(tail) >= covered(greedy) - 0.002 * len(target)
+
+
+def test_passes_keep_their_ends_and_two_opt_finds_no_quicker_reversal(case7_tail):
+    """The passes in 2-opt order: each still a pass (one piece, run either way), and on a dozen of them
+    no reversal of a stretch (every pass in it run the other way) shortens the moves between them."""
+    prep, params, cand, cover, target, passes, swept, leave, tour, n_stops, n_steps = case7_tail
+    ws = prep.workspace
+    robot = ws.robot
+    pieces = passes.reshape(-1, 2, 3)
+    l1, l2 = robot.lengths(passes)
+    assert np.allclose(l2[0::2], l2[1::2]) and np.allclose(passes[0::2, 2], passes[1::2, 2])
+    start = cand.q[cand.start]
+    chosen = [np.stack([start, start])]
+    for piece in pieces:  # a dozen whose moves between ends all pass the motion check (no retraction costs)
+        have = np.concatenate(chosen)
+        a, b = np.repeat(have, 2, axis=0), np.tile(piece, (len(have), 1))
+        if len(chosen) < 12 and ws.motions_valid(a, b).all():
+            chosen.append(piece)
+    ends = np.stack(chosen)
+    assert len(ends) == 12
+    order, flipped = shortest_order(ws, ends, np.zeros(ends.shape[:2], bool), np.inf)
+    assert order[0] == 0 and not flipped[0] and sorted(order) == list(range(len(ends)))
+
+    def between(seq):  # seq: (m, 2, 3) in running order
+        return float(robot.move_time(seq[:-1, 1], seq[1:, 0]).sum())
+
+    best = ends[order].copy()
+    best[flipped] = best[flipped][:, ::-1]
+    assert between(best) <= between(ends) + 1e-9
+    for a in range(len(best) - 2):
+        for b in range(a + 2, len(best)):
+            trial = np.concatenate([best[:a + 1], best[a + 1:b + 1][::-1, ::-1], best[b + 1:]])
+            assert between(trial) >= between(best) - 1e-9

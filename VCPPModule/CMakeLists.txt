@@ -69,6 +69,7 @@ set(VCPP_LOGIC_SCRIPTS
   vcpp/planning/suction.py
   vcpp/planning/sweeps.py
   vcpp/planning/tour.py
+  vcpp/planning/two_opt.py
   vcpp/planning/wavefront.py
   vcpp/planning/workspace.py
   vcpp/postop/__init__.py

@@ -16,8 +16,13 @@ exposed curved length ``l2`` (radius ``d(l2)``), so the sweep works cylinder by 
   move of ``l1`` alone between its two ends (linear in joint space, so the robot executes exactly
   the checked straight line).
 * **Order**: the lines of a cylinder in one turning direction, up and down the axis in turn
-  (boustrophedon), the next cylinder in the other direction; the move from one pass to the next
-  changes every joint at once (rotation while the tubes slide), at the slowest joint's pace.
+  (boustrophedon), the next cylinder in the other direction; then 2-opt on the time of the moves
+  between passes (:mod:`.two_opt`, each pass run either way; no jump limit: these moves are direct and
+  motion-checked). The boustrophedon alone turns the inner tube a full turn per cylinder (43 s,
+  whatever its radius), and its moves between fragmented passes of an irregular clot slide far:
+  2-opt took them from 1.8 to 1.1 min on case7 at a 3 mm radius and from 16.4 to 4.3 min on real1 at
+  2 mm. The move from one pass to the next changes every joint at once (rotation while the tubes
+  slide), at the slowest joint's pace.
 
 What the lattice leaves (the clot beyond the ends of passes, pieces between lines near the volume's
 edges) is swept afterwards by the greedy moves of :mod:`.aspiration`.
@@ -30,6 +35,7 @@ import numpy as np
 from ..robot.entry import transform_points
 from .interface import Candidates
 from .metrics import _cube_inside, moves_keep_margin
+from .two_opt import ordered_path, shortest_order
 from .workspace import Workspace
 
 #: Line spacing over the suction radius: sqrt(2) leaves no gap between four lines' balls; a little
@@ -145,4 +151,10 @@ def sweep_path(ws: Workspace, cand: Candidates, radius_mm: float) -> np.ndarray:
                 waypoints.append(robot.config(np.array(l1), np.array(l2), np.array(a)).reshape(3))
             up = not up
         turn = -turn
-    return np.array(waypoints).reshape(-1, 3)
+    if not waypoints:
+        return np.zeros((0, 3))
+    # the quickest order of the passes, each run either way, from the start (the first piece, kept)
+    ends = np.concatenate([np.repeat(np.asarray(start_q, float)[None, None], 2, axis=1),
+                           np.array(waypoints).reshape(-1, 2, 3)])
+    order, flipped = shortest_order(ws, ends, np.zeros(ends.shape[:2], bool), np.inf)
+    return ordered_path(ends, order, flipped)[2:]

@@ -1,0 +1,138 @@
+"""The quickest order of an open path of pieces, by 2-opt on the robot's move time.
+
+A piece is a stop (one configuration) or a pass (a move from one configuration to another that may
+run either way). The path starts at the first piece, which stays first; between pieces the robot
+makes one synchronous move at the velocity limits (the slowest joint sets the pace, the rotation
+wrapped when it is free). 2-opt reverses a stretch of the path (and so the direction of every pass in
+it) wherever that shortens the total time of the moves between pieces; the passes' own time does not
+change. Each piece's end is tried only against the :data:`NEIGHBOURS` piece ends nearest in time.
+
+A move that the motion assembly will send through the retraction path (a tip jump over ``jump_mm``,
+or a motion that fails the motion check) costs that path: sheathe, move, unsheathe. Failed motion
+checks are found after each run and costed in the next (three runs at most).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from ..jit import njit
+from .workspace import Workspace
+
+#: Rounds of 2-opt at most (each one pass over every piece; it ends when none improves).
+ROUNDS = 60
+#: Piece ends each end is tried against (nearest in move time: a longer move never pays).
+NEIGHBOURS = 32
+
+
+@njit(cache=True)
+def _move_s(q, tips, l1, l2, on_axis, bad, x, y, v_beta, v_alpha, free, jump):  # pragma: no cover - compiled
+    """Seconds of the move between piece ends ``x`` and ``y``: direct at the velocity limits, or through
+    the retraction path when it jumps too far or is known to fail the motion check."""
+    da = q[y, 2] - q[x, 2]
+    if free:
+        da = (da + np.pi) % (2.0 * np.pi) - np.pi
+    if on_axis[x] or on_axis[y]:
+        da = 0.0  # a tip on the axis takes whatever rotation it is given
+    rot = abs(da) / v_alpha
+    n = q.shape[0]
+    key = min(x, y) * n + max(x, y)
+    known_bad = False
+    if bad.shape[0] > 0:
+        p = np.searchsorted(bad, key)
+        known_bad = p < bad.shape[0] and bad[p] == key
+    dist = np.sqrt(((tips[y] - tips[x]) ** 2).sum())
+    if known_bad or dist > jump:
+        return (l2[x] + l2[y]) / v_beta + max(abs(l1[y] - l1[x]) / v_beta, rot)
+    return max(max(abs(q[y, 0] - q[x, 0]), abs(q[y, 1] - q[x, 1])) / v_beta, rot)
+
+
+@njit(cache=True)
+def _two_opt(order, flip, neighbours, q, tips, l1, l2, on_axis, bad, v_beta, v_alpha, free, jump,
+             rounds):  # pragma: no cover - compiled
+    """2-opt in place on pieces ``order`` (piece indices, the first fixed) run ``flip``-ped or not; piece
+    ``i``'s ends are ``2 i`` and ``2 i + 1`` (entry and exit unflipped)."""
+    m = order.shape[0]
+    pos = np.empty(m, np.int64)
+    for p in range(m):
+        pos[order[p]] = p
+    for _ in range(rounds):
+        improved = False
+        for a in range(m - 1):
+            i = order[a]
+            x = 2 * i + 1 - flip[i]  # the exit of the piece at a
+            for y in neighbours[x]:
+                j = y // 2
+                b = pos[j]
+                if b <= a + 1 or y != 2 * j + 1 - flip[j]:
+                    continue  # only the exit of a later piece becomes the next entry by a reversal
+                k = order[a + 1]
+                entry_k = 2 * k + flip[k]
+                old = _move_s(q, tips, l1, l2, on_axis, bad, x, entry_k, v_beta, v_alpha, free, jump)
+                new = _move_s(q, tips, l1, l2, on_axis, bad, x, y, v_beta, v_alpha, free, jump)
+                if b < m - 1:
+                    h = order[b + 1]
+                    entry_h = 2 * h + flip[h]
+                    old += _move_s(q, tips, l1, l2, on_axis, bad, y, entry_h, v_beta, v_alpha, free, jump)
+                    new += _move_s(q, tips, l1, l2, on_axis, bad, entry_k, entry_h, v_beta, v_alpha, free, jump)
+                if new < old - 1e-9:
+                    lo, hi = a + 1, b
+                    while lo <= hi:
+                        if lo < hi:
+                            order[lo], order[hi] = order[hi], order[lo]
+                            flip[order[hi]] = 1 - flip[order[hi]]
+                            pos[order[hi]] = hi
+                        flip[order[lo]] = 1 - flip[order[lo]]
+                        pos[order[lo]] = lo
+                        lo += 1
+                        hi -= 1
+                    improved = True
+        if not improved:
+            break
+
+
+def shortest_order(ws: Workspace, ends: np.ndarray, on_axis: np.ndarray, jump_mm: float) -> tuple[np.ndarray, np.ndarray]:
+    """The order 2-opt finds for the pieces ``ends`` ((m, 2, 3): each piece's entry and exit
+    configuration, equal for a stop), the first kept first and unflipped: the piece indices in order
+    and whether each runs exit to entry. ``on_axis`` (m, 2): ends with the tip on the axis."""
+    robot = ws.robot
+    m = len(ends)
+    q = np.ascontiguousarray(np.asarray(ends, float).reshape(2 * m, 3))
+    tips = np.ascontiguousarray(robot.fk(q))
+    l1, l2 = (np.ascontiguousarray(x) for x in robot.lengths(q))
+    axis = np.ascontiguousarray(np.asarray(on_axis, bool).reshape(2 * m))
+    # neighbours by time: joint positions in seconds at the velocity limits, the rotation on a circle
+    r_s = 1.0 / robot.v_alpha
+    feats = np.c_[q[:, 0] / robot.v_beta, q[:, 1] / robot.v_beta]
+    if robot.free_rotation:
+        feats = np.c_[feats, r_s * np.cos(q[:, 2]), r_s * np.sin(q[:, 2])]
+    else:
+        feats = np.c_[feats, q[:, 2] * r_s]
+    k = min(NEIGHBOURS + 1, 2 * m)
+    neighbours = np.ascontiguousarray(cKDTree(feats).query(feats, k=k)[1][:, 1:], dtype=np.int64)
+    order = np.arange(m, dtype=np.int64)
+    flip = np.zeros(m, np.int64)
+    bad = np.zeros(0, np.int64)
+    for _ in range(3):
+        _two_opt(order, flip, neighbours, q, tips, l1, l2, axis, bad, robot.v_beta, robot.v_alpha,
+                 robot.free_rotation, float(jump_mm), ROUNDS)
+        x = 2 * order[:-1] + 1 - flip[order[:-1]]  # exits
+        y = 2 * order[1:] + flip[order[1:]]  # the next entries
+        near = np.linalg.norm(tips[y] - tips[x], axis=1) <= jump_mm
+        fails = np.zeros(len(x), bool)
+        fails[near] = ~ws.motions_valid(q[x[near]], q[y[near]])
+        keys = np.minimum(x[fails], y[fails]) * (2 * m) + np.maximum(x[fails], y[fails])
+        new = np.setdiff1d(keys, bad)
+        if not len(new):
+            break
+        bad = np.union1d(bad, new)
+    return order, flip[order].astype(bool)
+
+
+def ordered_path(ends: np.ndarray, order: np.ndarray, flipped: np.ndarray) -> np.ndarray:
+    """The configurations of the pieces ``ends`` (m, 2, 3) in ``order``, each flipped piece exit first:
+    (2 m, 3), entry and exit of each piece in turn."""
+    out = np.asarray(ends, float)[order].copy()
+    out[flipped] = out[flipped][:, ::-1]
+    return out.reshape(-1, 3)
