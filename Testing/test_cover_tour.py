@@ -36,8 +36,24 @@ def case7_tail():
     passes = sweep_path(ws, cand, RADIUS)
     swept = sweep_swept(ws, cover, passes)
     leave = int(LEAVE_FRACTION * ws.hematoma.voxels)
-    tour, n_stops, n_steps = cover_tour(ws, cover, cand, target, swept, passes[-1], leave, params.jump_mm)
-    return prep, params, cand, cover, target, passes, swept, leave, tour, n_stops, n_steps
+    tour, is_pass, n_stops, n_steps = cover_tour(ws, cover, cand, target, swept, passes, cand.q[cand.start], leave,
+                                                 params.jump_mm)
+    # what each waypoint is: the start, a pass's end, a stop (a reachable voxel centre) or a suction step
+    pass_end = np.zeros(len(tour), bool)
+    pass_end[:-1] |= is_pass
+    pass_end[1:] |= is_pass
+    tips = transform_points(ws.robot_to_ras, ws.robot.fk(tour))
+    at_stop = (cKDTree(cand.tips_ras).query(tips)[0] < 1e-6) & ~pass_end
+    at_stop[0] = False
+    return prep, params, cand, cover, target, passes, swept, leave, (tour, is_pass, pass_end, at_stop), n_stops, n_steps
+
+
+def test_every_pass_runs_once_as_one_move_in_the_joint_order(case7_tail):
+    prep, params, cand, cover, target, passes, swept, leave, (tour, is_pass, pass_end, at_stop), n_stops, n_steps = case7_tail
+    ran = {tuple(np.round(np.sort(np.stack([tour[i], tour[i + 1]]), axis=0).ravel(), 9)) for i in np.nonzero(is_pass)[0]}
+    given = {tuple(np.round(np.sort(p, axis=0).ravel(), 9)) for p in passes.reshape(-1, 2, 3)}
+    assert ran == given and is_pass.sum() == len(passes) // 2
+    assert np.allclose(tour[0], cand.q[cand.start])
 
 
 def _fine(ws, a, b, step=0.25):
@@ -54,7 +70,7 @@ def _inside_margin(ws, ras):
 
 
 def test_the_stops_cover_what_the_passes_left_but_for_the_share_the_plan_may_leave(case7_tail):
-    prep, params, cand, cover, target, passes, swept, leave, tour, n_stops, n_steps = case7_tail
+    prep, params, cand, cover, target, passes, swept, leave, (tour, is_pass, pass_end, at_stop), n_stops, n_steps = case7_tail
     ws = prep.workspace
     # the target by a distance transform: hematoma voxels within the radius of a reachable voxel centre
     mark = np.zeros(ws.hematoma.shape, bool)
@@ -67,23 +83,21 @@ def test_the_stops_cover_what_the_passes_left_but_for_the_share_the_plan_may_lea
     left = ~by_passes
     assert left.sum() > 0.15 * len(voxels)  # the rim: what the passes leave is worth a tail of its own
     # the stops are reachable voxel centres; their balls hold all of it but for the plan's share
-    stops = tour[1:]
-    tips = transform_points(ws.robot_to_ras, ws.robot.fk(stops))
-    in_cand = cKDTree(cand.tips_ras).query(tips)[0]
-    at_stop = in_cand < 1e-6
-    assert at_stop.sum() == n_stops and n_steps == len(stops) - n_stops
+    tips = transform_points(ws.robot_to_ras, ws.robot.fk(tour))
+    assert at_stop.sum() == n_stops and n_steps == len(tour) - 1 - n_stops - pass_end[1:].sum()
     by_stops = cKDTree(tips[at_stop]).query(voxels[left])[0] <= RADIUS + 1e-9
     assert (~by_stops).sum() <= leave + 0.002 * len(voxels)  # (the sampler's 0.25 mm against the plan's)
 
 
 def test_every_stop_sweeps_its_ball_with_suction_on_and_a_step_is_a_quarter_millimetre_inside(case7_tail):
-    prep, params, cand, cover, target, passes, swept, leave, tour, n_stops, n_steps = case7_tail
+    prep, params, cand, cover, target, passes, swept, leave, (tour, is_pass, pass_end, at_stop), n_stops, n_steps = case7_tail
     ws = prep.workspace
     robot = ws.robot
     inside = [_inside_margin(ws, _fine(ws, a, b)) for a, b in zip(tour[:-1], tour[1:])]
-    tips = transform_points(ws.robot_to_ras, robot.fk(tour))
-    at_stop = cKDTree(cand.tips_ras).query(tips)[0] < 1e-6
+    assert all(inside[i] for i in np.nonzero(is_pass)[0])
     for i in range(1, len(tour)):
+        if pass_end[i]:
+            continue
         if at_stop[i]:  # a stop: a move in or out of it keeps the margin (suction on there)
             assert inside[i - 1] or (i < len(inside) and inside[i]), f"stop {i} is swept with suction off only"
         else:  # a suction step: a quarter millimetre in one tube's length from the stop before it
@@ -125,24 +139,24 @@ def test_the_tour_is_two_opt_optimal_in_move_time_and_no_slower_than_its_sector_
             assert total(trial) >= total(best) - 1e-9
 
 
-def test_the_tail_takes_less_time_than_the_greedy_path_and_sweeps_as_much(case7_tail):
-    """The greedy path grown from the passes' end (the tail before the tour) as the second method."""
-    prep, params, cand, cover, target, passes, swept, leave, tour, n_stops, n_steps = case7_tail
+def test_the_joint_order_takes_less_time_than_the_passes_and_a_greedy_path_and_sweeps_as_much(case7_tail):
+    """The passes in their order and the greedy path grown from their end (the plan before the tour) as
+    the second method."""
+    prep, params, cand, cover, target, passes, swept, leave, (tour, *_), n_stops, n_steps = case7_tail
     ws = prep.workspace
     greedy, _ = grow_path(ws, cover, cand, target, leave, params, start=passes[-1], swept=swept)
-    greedy = prune_waypoints(ws, cover, greedy, target, params.jump_mm)
-    after = np.union1d(swept, sweep_swept(ws, cover, tour))
-    rest, _ = grow_path(ws, cover, cand, target, leave, params, start=tour[-1], swept=after)
-    tail = prune_waypoints(ws, cover, np.vstack([tour, rest[1:]]), target, params.jump_mm)
+    before = np.vstack([cand.q[cand.start][None], passes, prune_waypoints(ws, cover, greedy, target, params.jump_mm)[1:]])
+    rest, _ = grow_path(ws, cover, cand, target, leave, params, start=tour[-1], swept=sweep_swept(ws, cover, tour))
+    now = np.vstack([tour, rest[1:]])
 
     def total(p):
         return float(ws.robot.move_time(p[:-1], p[1:]).sum())
 
     def covered(p):
-        return int(np.isin(target, np.union1d(swept, sweep_swept(ws, cover, p))).sum())
+        return int(np.isin(target, sweep_swept(ws, cover, p)).sum())
 
-    assert total(tail) < 0.75 * total(greedy)
-    assert covered(tail) >= covered(greedy) - 0.002 * len(target)
+    assert total(now) < 0.75 * total(before)
+    assert covered(now) >= covered(before) - 0.002 * len(target)
 
 
 def test_passes_keep_their_ends_and_two_opt_finds_no_quicker_reversal(case7_tail):

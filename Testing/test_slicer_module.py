@@ -268,7 +268,10 @@ def test_the_module_clicked_through_the_whole_workflow(gui, tmp_path):
         assert len(curve_points("VCPP waypoints done")) == len(doc)
         assert len(curve_points("VCPP waypoints to come")) == 0
         final = check_robot_shown(doc)
-        assert np.allclose(final, doc.q[-1], atol=0.05)  # shown where the robot stopped: the last waypoint
+        # shown where the robot stopped: the last waypoint (its rotation the same turn, whichever 2 pi apart:
+        # the pose gives the rotation near the plan's first)
+        assert np.allclose(final[:2], doc.q[-1][:2], atol=0.05)
+        assert abs(float(doc.robot.angle_difference(final[2], doc.q[-1][2]))) < 0.05
     finally:
         ctrl.close()
 

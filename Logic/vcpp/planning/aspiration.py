@@ -216,11 +216,14 @@ def sweep_swept(ws: Workspace, cover: SuctionGrid, q: np.ndarray) -> np.ndarray:
     return np.unique(np.concatenate(parts)) if parts else np.zeros(0, np.int64)
 
 
-def move_covers(ws: Workspace, cover: SuctionGrid, q: np.ndarray, tips: np.ndarray, jump_mm: float) -> list[np.ndarray]:
+def move_covers(ws: Workspace, cover: SuctionGrid, q: np.ndarray, tips: np.ndarray, jump_mm: float,
+                direct: np.ndarray | None = None) -> list[np.ndarray]:
     """Per move of the path: the hematoma voxels (padded flat indices) it sweeps with the tip inside the
-    margin if it runs directly (within ``jump_mm``, passing the motion check); nothing for a move that
-    will go through vias (they sweep elsewhere)."""
+    margin if it runs directly (within ``jump_mm`` or marked ``direct``, passing the motion check);
+    nothing for a move that will go through vias (they sweep elsewhere)."""
     runs = np.linalg.norm(tips[1:] - tips[:-1], axis=1) <= jump_mm
+    if direct is not None:
+        runs |= np.asarray(direct, bool)
     runs[runs] = ws.motions_valid(q[:-1][runs], q[1:][runs])
     keeps = moves_keep_margin(ws, q[:-1], q[1:])
     out = []
@@ -235,19 +238,26 @@ def move_covers(ws: Workspace, cover: SuctionGrid, q: np.ndarray, tips: np.ndarr
 
 def prune_waypoints(ws: Workspace, cover: SuctionGrid, q: np.ndarray, target: np.ndarray,
                     jump_mm: float) -> np.ndarray:
+    """The waypoints :func:`prune_indices` keeps."""
+    return q[prune_indices(ws, cover, q, target, jump_mm)]
+
+
+def prune_indices(ws: Workspace, cover: SuctionGrid, q: np.ndarray, target: np.ndarray, jump_mm: float,
+                  fixed: np.ndarray | None = None, direct: np.ndarray | None = None) -> np.ndarray:
     """Drop every waypoint whose neighbours can be joined directly without losing a target voxel.
 
-    A waypoint ``k`` goes when the move ``k-1 -> k+1`` jumps at most ``jump_mm``, keeps the tip in the
-    margin-shrunk volume, passes the motion check, and sweeps every target voxel that only the two
-    moves through ``k`` swept (with the tip inside the margin). Counts of how many moves sweep each
-    voxel make each test local. Returns the waypoints kept."""
+    A waypoint ``k`` (not marked ``fixed``) goes when the move ``k-1 -> k+1`` jumps at most ``jump_mm``,
+    keeps the tip in the margin-shrunk volume, passes the motion check, and sweeps every target voxel
+    that only the two moves through ``k`` swept (with the tip inside the margin). Counts of how many moves sweep each
+    voxel make each test local. ``direct`` (per move): moves that run directly whatever their length.
+    Returns the indices of the waypoints kept."""
     n = len(q)
     if n < 3:
-        return q
+        return np.arange(n)
     tips = transform_points(ws.robot_to_ras, ws.robot.fk(q))
     is_target = np.zeros(cover.size, bool)
     is_target[target] = True
-    seg = move_covers(ws, cover, q, tips, jump_mm)
+    seg = move_covers(ws, cover, q, tips, jump_mm, direct)
     counts = np.zeros(cover.size, np.int32)
     for s in seg:
         counts[s] += 1
@@ -259,6 +269,9 @@ def prune_waypoints(ws: Workspace, cover: SuctionGrid, q: np.ndarray, target: np
         k = nxt[0]
         while k < n - 1:
             a, b = prv[k], nxt[k]
+            if fixed is not None and fixed[k]:
+                k = b
+                continue
             old1, old2 = cover_of[(a, k)], cover_of[(k, b)]
             ok = np.linalg.norm(tips[b] - tips[a]) <= jump_mm
             if ok:
@@ -281,7 +294,7 @@ def prune_waypoints(ws: Workspace, cover: SuctionGrid, q: np.ndarray, target: np
             k = b
         if not changed:
             break
-    return q[alive]
+    return np.nonzero(alive)[0]
 
 
 class AspirationPlanner:
@@ -296,31 +309,32 @@ class AspirationPlanner:
         target = cover.covered(cover.voxels_of(cand.tips_ras))
         leave = int(LEAVE_FRACTION * ws.hematoma.voxels)
         extra = beyond_target(ws, cover, cand, target)
-        # the coordinated sweep (passes at full speed), the tour of suction stops for what it left
-        # (cover_tour), then greedy moves from the tour's end for what the tour's moves did not sweep
+        # the coordinated sweep's passes and the suction stops for what they leave, in one order
+        # (cover_tour), then greedy moves from its end for what its moves did not sweep
         passes = sweep_path(ws, cand, cand.aspiration_radius_mm)
-        if len(passes):
-            start = passes[-1]
-        else:
-            start = cand.start_q if cand.start_q is not None else cand.q[cand.start]
-        swept = sweep_swept(ws, cover, passes)
-        tour, n_stops, n_steps = cover_tour(ws, cover, cand, target, swept, start, leave, params.jump_mm)
-        swept = np.union1d(swept, sweep_swept(ws, cover, tour))
-        grown, relocations = grow_path(ws, cover, cand, target, leave, params, extra, start=tour[-1], swept=swept)
-        grown = np.vstack([tour, grown[1:]])
-        q = prune_waypoints(ws, cover, grown, target, params.jump_mm)
-        n_pass = len(passes)
-        if n_pass:
-            q = np.vstack([passes, q[1:]])  # the greedy path grew from the sweep's last waypoint
-        elif cand.start_q is not None:  # the plan puts the robot's configuration first itself
-            q = q[1:] if len(q) > 1 else q
+        start = cand.start_q if cand.start_q is not None else cand.q[cand.start]
+        q, is_pass, n_stops, n_steps = cover_tour(ws, cover, cand, target, sweep_swept(ws, cover, passes), passes,
+                                                  start, leave, params.jump_mm)
+        tips = transform_points(ws.robot_to_ras, ws.robot.fk(q))
+        swept = move_covers(ws, cover, q, tips, params.jump_mm, is_pass)
+        swept = np.unique(np.concatenate(swept)) if swept else np.zeros(0, np.int64)
+        grown, relocations = grow_path(ws, cover, cand, target, leave, params, extra, start=q[-1], swept=swept)
+        q = np.vstack([q, grown[1:]])
+        is_pass = np.concatenate([is_pass, np.zeros(len(grown) - 1, bool)])
+        fixed = np.zeros(len(q), bool)
+        fixed[0] = True
+        fixed[:-1] |= is_pass
+        fixed[1:] |= is_pass  # the passes' ends stay: a pass is one move
+        kept = prune_indices(ws, cover, q, target, params.jump_mm, fixed=fixed, direct=is_pass)
+        q, direct = q[kept], is_pass[kept[:-1]] & (np.diff(kept) == 1)
+        if cand.start_q is not None:  # the plan puts the robot's configuration first itself
+            q, direct = q[1:], direct[1:]
         tips = transform_points(ws.robot_to_ras, ws.robot.fk(q))
         ijk = np.clip(cover.nearest(tips), 0, np.array(ws.hematoma.shape) - 1)
-        direct = np.zeros(max(len(q) - 1, 0), bool)
-        direct[:max(n_pass - 1, 0)] = True  # a pass is long by design; every move is still motion-checked
-        how = (f"a coordinated sweep of {n_pass // 2} passes, then a tour" if n_pass else "a tour")
-        notes = [f"aspiration planner: {how} of {n_stops} suction stops ({n_steps} with a suction step of their own) "
-                 f"and a path of {len(grown) - len(tour)} more waypoints ({relocations} of them relocations) sweeps "
+        # a pass is long by design (it runs directly); every move is still motion-checked
+        notes = [f"aspiration planner: {len(passes) // 2} passes of the coordinated sweep and {n_stops} suction stops "
+                 f"({n_steps} with a suction step of their own) in one order, then a path of {len(grown) - 1} more "
+                 f"waypoints ({relocations} of them relocations) sweeps "
                  f"the {len(target)} voxels within {cand.aspiration_radius_mm:g} mm of a reachable tip but for at most "
                  f"{leave}; {len(q)} waypoints after joining"]
         return Stops(q, tips, ijk, direct=direct, notes=notes)

@@ -69,56 +69,69 @@ def sector_order(ws: Workspace, cand: Candidates, stops: np.ndarray, alpha0: flo
     return stops[np.lexsort((np.where(sector % 2 == 0, z, -z), sector))]
 
 
-def suction_steps(ws: Workspace, q: np.ndarray) -> tuple[np.ndarray, int]:
-    """``q`` (the first the configuration the tour starts from) with a suction step after every stop
+def suction_steps(ws: Workspace, q: np.ndarray, is_pass: np.ndarray) -> tuple[np.ndarray, np.ndarray, int]:
+    """``q`` (the first the configuration the path starts from) with a suction step after every waypoint
     whose moves in and out both leave the margin: a move of :data:`STEP_MM` in ``l2`` inwards, or in
-    ``l1``, that keeps the margin and passes the motion check. Returns the path and how many steps."""
+    ``l1``, that keeps the margin and passes the motion check. ``is_pass`` (per move) marks the passes
+    (a step never splits one: a pass keeps the margin). Returns the path, its ``is_pass`` and how many
+    steps."""
     robot = ws.robot
     keeps = moves_keep_margin(ws, q[:-1], q[1:])
-    arrive_off = ~keeps
-    leave_off = np.append(~keeps[1:], True)
-    need = np.nonzero(arrive_off & leave_off)[0] + 1  # stop indices into q
+    arrive_off = np.concatenate([[False], ~keeps])
+    leave_off = np.append(~keeps, True)
+    need = np.nonzero(arrive_off & leave_off)[0]  # waypoint indices into q
     if not len(need):
-        return q, 0
+        return q, is_pass, 0
     l1, l2 = robot.lengths(q[need])
-    step = np.full(len(need), -1)
-    tried = np.zeros((len(need), 3))
-    for k, (d1, d2) in enumerate(((0.0, -STEP_MM), (-STEP_MM, 0.0), (STEP_MM, 0.0), (0.0, STEP_MM))):
-        todo = np.nonzero(step < 0)[0]
+    found = np.zeros(len(need), bool)
+    steps = np.zeros((len(need), 3))
+    for d1, d2 in ((0.0, -STEP_MM), (-STEP_MM, 0.0), (STEP_MM, 0.0), (0.0, STEP_MM)):
+        todo = np.nonzero(~found)[0]
         if not len(todo):
             break
-        cand_q = robot.config(l1[todo] + d1, l2[todo] + d2, q[need[todo], 2])
-        ok = robot.within_limits(cand_q)
-        ok[ok] = moves_keep_margin(ws, q[need[todo[ok]]], cand_q[ok])
-        ok[ok] = ws.motions_valid(q[need[todo[ok]]], cand_q[ok])
-        tried[todo[ok]] = cand_q[ok]
-        step[todo[ok]] = k
-    has = step >= 0
-    out = np.insert(q, need[has] + 1, tried[has], axis=0)
-    return out, int(has.sum())
+        trial = robot.config(l1[todo] + d1, l2[todo] + d2, q[need[todo], 2])
+        ok = robot.within_limits(trial)
+        ok[ok] = moves_keep_margin(ws, q[need[todo[ok]]], trial[ok])
+        ok[ok] = ws.motions_valid(q[need[todo[ok]]], trial[ok])
+        steps[todo[ok]] = trial[ok]
+        found[todo[ok]] = True
+    at = need[found]
+    return np.insert(q, at + 1, steps[found], axis=0), np.insert(is_pass, at, False), int(found.sum())
 
 
 def cover_tour(ws: Workspace, cover: SuctionGrid, cand: Candidates, target: np.ndarray, swept: np.ndarray,
-               start: np.ndarray, leave: int, jump_mm: float) -> tuple[np.ndarray, int, int]:
-    """The tail (see the module docstring) from configuration ``start``: its waypoints (n, 3), the
-    start first, how many stops and how many suction steps. ``target``: padded flat voxels to sweep;
-    ``swept``: those already swept; the tour leaves at most ``leave`` of them."""
+               passes: np.ndarray, start: np.ndarray, leave: int, jump_mm: float) -> tuple[np.ndarray, np.ndarray, int, int]:
+    """The passes (waypoints (2 k, 3), entry and exit of each, from :func:`.sweeps.sweep_path`) and the
+    stops for what they leave (see the module docstring), in one order from configuration ``start``:
+    the waypoints (n, 3), ``start`` first; per move whether it is a pass; how many stops and how many
+    suction steps. ``target``: padded flat voxels to sweep, ``swept`` those the passes sweep; the stops
+    leave at most ``leave`` of them."""
     is_target = np.zeros(cover.size, bool)
     is_target[target] = True
     need = is_target.copy()
     need[np.asarray(swept, np.int64)] = False
     stops = cover_stops(cover, cand, need, is_target, leave)
     start = np.asarray(start, float)
-    if not len(stops):
-        return start[None], 0, 0
-    stops = sector_order(ws, cand, stops, float(start[2]), cover.radius)
-    q = np.vstack([start[None], cand.q[stops]])
-    on_axis = np.concatenate([[False], cand.on_axis[stops]])
-    order, _ = shortest_order(ws, np.stack([q, q], axis=1), np.stack([on_axis, on_axis], axis=1), jump_mm)
-    q = q[order]
+    pieces = np.asarray(passes, float).reshape(-1, 2, 3)
+    alpha_end = float(pieces[-1, 1, 2]) if len(pieces) else float(start[2])
+    stops = sector_order(ws, cand, stops, alpha_end, cover.radius) if len(stops) else stops
+    # pieces: the start, the passes in their order, the stops in theirs; then 2-opt over all of them
+    ends = np.concatenate([np.stack([start, start])[None], pieces, np.repeat(cand.q[stops][:, None], 2, axis=1)])
+    on_axis = np.zeros(ends.shape[:2], bool)
+    on_axis[1 + len(pieces):] = cand.on_axis[stops][:, None]
+    order, flipped = shortest_order(ws, ends, on_axis, jump_mm)
+    q, is_pass = [], []
+    for piece, flip in zip(order, flipped):
+        if 1 <= piece <= len(pieces):
+            q += list(ends[piece][::-1] if flip else ends[piece])
+            is_pass += [True, False]  # the pass, then the move to the next piece
+        else:
+            q.append(ends[piece, 0])
+            is_pass.append(False)
+    q, is_pass = np.array(q), np.array(is_pass[:-1], bool)
     on_axis = ws.robot.tip_offset(q) < 1e-6
     for i in np.nonzero(on_axis)[0]:
-        if i:
-            q[i, 2] = q[i - 1, 2]  # a tip on the axis has no rotation of its own: do not turn
-    q, n_steps = suction_steps(ws, q)
-    return q, len(stops), n_steps
+        if i and not (is_pass[i - 1] or (i < len(is_pass) and is_pass[i])):
+            q[i, 2] = q[i - 1, 2]  # a stop on the axis has no rotation of its own: do not turn
+    q, is_pass, n_steps = suction_steps(ws, q, is_pass)
+    return q, is_pass, len(stops), n_steps
