@@ -9,7 +9,7 @@ change. Each piece's end is tried only against the :data:`NEIGHBOURS` piece ends
 
 A move that the motion assembly will send through the retraction path (a tip jump over ``jump_mm``,
 or a motion that fails the motion check) costs that path: sheathe, move, unsheathe. Failed motion
-checks are found after each run and costed in the next (three runs at most).
+checks are found after each run and costed in the next (:data:`FAILED_CHECK_RUNS` runs at most).
 """
 
 from __future__ import annotations
@@ -22,6 +22,9 @@ from .workspace import Workspace
 
 #: Rounds of 2-opt at most (each one pass over every piece; it ends when none improves).
 ROUNDS = 60
+#: Runs of 2-opt at most, each costing the moves the last one found failing the motion check as the
+#: retraction path (on the thin real6 at 2 mm, 3 runs left 13 such moves in the tour, 10 left 1).
+FAILED_CHECK_RUNS = 10
 #: Piece ends each end is tried against (nearest in move time: a longer move never pays).
 NEIGHBOURS = 32
 
@@ -114,7 +117,7 @@ def shortest_order(ws: Workspace, ends: np.ndarray, on_axis: np.ndarray, jump_mm
     order = np.arange(m, dtype=np.int64)
     flip = np.zeros(m, np.int64)
     bad = np.zeros(0, np.int64)
-    for _ in range(3):
+    for _ in range(FAILED_CHECK_RUNS):
         _two_opt(order, flip, neighbours, q, tips, l1, l2, axis, bad, robot.v_beta, robot.v_alpha,
                  robot.free_rotation, float(jump_mm), ROUNDS)
         x = 2 * order[:-1] + 1 - flip[order[:-1]]  # exits
