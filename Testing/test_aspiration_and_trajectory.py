@@ -353,7 +353,7 @@ def test_sweep_passes_run_parallel_to_the_axis_at_full_speed_inside_the_margin(c
 
 
 def test_the_coordinated_passes_sweep_faster_than_the_greedy_path_and_the_plan_sweeps_as_much(case7_plans):
-    """On case7 at 2 mm: the passes sweep most of the target at several times the greedy path's rate
+    """On case7 at 2 mm: the passes sweep half the target or more at several times the greedy path's rate
     (clot per second of motion), and the plan that starts with them sweeps as much as the greedy path alone."""
     from vcpp.planning.aspiration import AspirationPlanner, beyond_target, grow_path, prune_waypoints, sweep_swept
     from vcpp.planning.sweeps import sweep_path
@@ -374,6 +374,6 @@ def test_the_coordinated_passes_sweep_faster_than_the_greedy_path_and_the_plan_s
     def swept(q):
         return int(np.isin(target, sweep_swept(ws, cover, q)).sum())
 
-    assert swept(passes) >= 0.6 * len(target)
+    assert swept(passes) >= 0.5 * len(target)  # (lines 1.7 r apart: the tail's stops fill the gaps)
     assert swept(passes) / motion(passes) >= 2 * swept(alone) / motion(alone)
     assert swept(kept) >= swept(alone) - 0.005 * len(target)

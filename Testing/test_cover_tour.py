@@ -160,7 +160,7 @@ def test_the_joint_order_takes_less_time_than_the_passes_and_a_greedy_path_and_s
 
 
 def test_passes_keep_their_ends_and_two_opt_finds_no_quicker_reversal(case7_tail):
-    """The passes in 2-opt order: each still a pass (one piece, run either way), and on a dozen of them
+    """The passes in 2-opt order: each still a pass (one piece, run either way), and on nine of them
     no reversal of a stretch (every pass in it run the other way) shortens the moves between them."""
     prep, params, cand, cover, target, passes, swept, leave, tour, n_stops, n_steps = case7_tail
     ws = prep.workspace
@@ -170,13 +170,13 @@ def test_passes_keep_their_ends_and_two_opt_finds_no_quicker_reversal(case7_tail
     assert np.allclose(l2[0::2], l2[1::2]) and np.allclose(passes[0::2, 2], passes[1::2, 2])
     start = cand.q[cand.start]
     chosen = [np.stack([start, start])]
-    for piece in pieces:  # a dozen whose moves between ends all pass the motion check (no retraction costs)
+    for piece in pieces:  # nine whose moves between ends all pass the motion check (no retraction costs)
         have = np.concatenate(chosen)
         a, b = np.repeat(have, 2, axis=0), np.tile(piece, (len(have), 1))
-        if len(chosen) < 12 and ws.motions_valid(a, b).all():
+        if len(chosen) < 10 and ws.motions_valid(a, b).all():
             chosen.append(piece)
     ends = np.stack(chosen)
-    assert len(ends) == 12
+    assert len(ends) == 10
     order, flipped = shortest_order(ws, ends, np.zeros(ends.shape[:2], bool), np.inf)
     assert order[0] == 0 and not flipped[0] and sorted(order) == list(range(len(ends)))
 

@@ -38,10 +38,11 @@ from .metrics import _cube_inside, moves_keep_margin
 from .two_opt import ordered_path, shortest_order
 from .workspace import Workspace
 
-#: Line spacing over the suction radius: sqrt(2) leaves no gap between four lines' balls; a little
-#: less keeps the voxels at a lattice cell's centre (1.1 and 1.5 measured on case3, case5 and case7 at
-#: 2 and 3 mm: neither better, within the greedy path's noise).
-SPACING = 1.3
+#: Line spacing over the suction radius: sqrt(2) leaves no gap between four lines' balls. Wider
+#: leaves gaps that the tail's suction stops fill: with them, 1.7 was quicker than 1.3, 1.5, 1.9 and
+#: 2.1 over the 14 shipped cases at 2 and 3 mm (geometric mean of the time over the bound 2.63 against
+#: 2.84, 2.74, 2.71, 2.70), for the same swept coverage within 0.1 points.
+SPACING = 1.7
 #: A pass shorter than this (mm) is left to the greedy cleanup: a short line costs its turns.
 MIN_PASS_MM = 1.0
 

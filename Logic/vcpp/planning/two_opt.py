@@ -8,8 +8,9 @@ it) wherever that shortens the total time of the moves between pieces; the passe
 change. Each piece's end is tried only against the :data:`NEIGHBOURS` piece ends nearest in time.
 
 A move that the motion assembly will send through the retraction path (a tip jump over ``jump_mm``,
-or a motion that fails the motion check) costs that path: sheathe, move, unsheathe. Failed motion
-checks are found after each run and costed in the next (:data:`FAILED_CHECK_RUNS` runs at most).
+or a motion that fails the motion check) costs that path: sheathe, move, unsheathe. The moves between
+neighbours are motion-checked first; other failed checks are found after each run and costed in the
+next (:data:`FAILED_CHECK_RUNS` runs at most; on the thin real6, three runs left 13 retractions).
 """
 
 from __future__ import annotations
@@ -23,7 +24,7 @@ from .workspace import Workspace
 #: Rounds of 2-opt at most (each one pass over every piece; it ends when none improves).
 ROUNDS = 60
 #: Runs of 2-opt at most, each costing the moves the last one found failing the motion check as the
-#: retraction path (on the thin real6 at 2 mm, 3 runs left 13 such moves in the tour, 10 left 1).
+#: retraction path (the moves between neighbours are checked before the first).
 FAILED_CHECK_RUNS = 10
 #: Piece ends each end is tried against (nearest in move time: a longer move never pays).
 NEIGHBOURS = 32
@@ -116,7 +117,13 @@ def shortest_order(ws: Workspace, ends: np.ndarray, on_axis: np.ndarray, jump_mm
     neighbours = np.ascontiguousarray(cKDTree(feats).query(feats, k=k)[1][:, 1:], dtype=np.int64)
     order = np.arange(m, dtype=np.int64)
     flip = np.zeros(m, np.int64)
-    bad = np.zeros(0, np.int64)
+    # the motion check of every move 2-opt will try (each end to its neighbours), once: 200 000 a second
+    x = np.repeat(np.arange(2 * m), neighbours.shape[1])
+    y = neighbours.ravel()
+    keys = np.unique(np.minimum(x, y) * (2 * m) + np.maximum(x, y))
+    x, y = keys // (2 * m), keys % (2 * m)
+    tried = (x // 2 != y // 2) & (np.linalg.norm(tips[y] - tips[x], axis=1) <= jump_mm)
+    bad = keys[tried][~ws.motions_valid(q[x[tried]], q[y[tried]])]
     for _ in range(FAILED_CHECK_RUNS):
         _two_opt(order, flip, neighbours, q, tips, l1, l2, axis, bad, robot.v_beta, robot.v_alpha,
                  robot.free_rotation, float(jump_mm), ROUNDS)
