@@ -1,47 +1,38 @@
-"""Aspiration-aware planning: a path grown for the suction radius, not a stop at every voxel.
+"""Aspiration-aware planning: passes and stops for the suction radius, not a stop at every voxel.
 
-The suction clears a ball of radius ``r`` (the request's aspiration radius) around the tip
-along its whole path, so the tip need not stop at every voxel centre, and every move between
-two stops sweeps as much as the stops themselves. This planner therefore grows the path one
-move at a time instead of choosing stops and ordering them afterwards:
+The suction clears a ball of radius ``r`` (the request's aspiration radius) around the tip along its
+whole path, so the tip need not stop at every voxel centre, and a move sweeps as it goes. The plan:
 
 * **The target** is what the voxel-by-voxel plan sweeps with the tip inside the margin: every
   hematoma voxel within ``r`` of a reachable voxel centre (the VCPP plan stops at all of them).
   VCPP's moves between neighbouring voxels also pass through in-margin voxels next to reachable
   ones that are not reachable themselves and sweep a little beyond the target from there (up to
-  4 % of it on the small realistic phantoms): those voxels count in a move's gain too, but the path
-  does not go on for them.
-* **Each step** considers the direct moves from the current configuration to the reachable voxel
-  centres within ``jump_mm`` whose tip stays inside the margin-shrunk volume all the way (the
-  margin is the surgeon's distance from the wall, for the suction as much as for the tip) and
-  that pass the motion check, and takes the one that sweeps the most still-unswept voxels per
-  second at the velocity limits (rotations are what takes the time: the best by count alone
-  made plans 12-16 % slower on case7 and case3 at 2 mm for the same coverage). This is greedy
-  maximum coverage with the path as the constraint: each
-  waypoint is one set, the swept tube of the move into it. Candidates are ranked first by the
-  unswept voxels around their end (what the move sweeps at least), then by the sum along the move
-  (more than it sweeps), and only the best ``EXACT_CANDIDATES`` are counted exactly: a step costs
-  milliseconds.
-* **Relocation.** When no move sweeps ``MIN_GAIN`` voxels, the tip goes to the reachable voxel whose
-  suction ball holds the most unswept voxels per second of the move to it. (Relocating in VCPP's
-  order, the innermost of its shells around the start with something left first, took 4-33 % longer
-  on case3, case5 and case7 at 2 and 3 mm for the same coverage: after the coordinated sweep the
-  leftovers are slivers at the edges of the reachable volume, and the shells sent the tip back and
-  forth between them.)
-* **The tail.** The path ends when at most ``LEAVE_FRACTION`` (0.5 %) of the hematoma's voxels of
-  the target are left: the last ones would each need a stop of their own.
-* **The coordinated sweep first.** Before the greedy path, the passes of :mod:`.sweeps` (parallel
-  to the axis at full speed, cylinder by cylinder) sweep 61-86 % of the target on the shipped
-  cases, at 2-3 times the greedy path's rate; the greedy path starts where they end and sweeps what
-  they leave. Measured against the greedy path alone (estimated time, case3, case5, case7 at 2 and
-  3 mm): faster on four of six (3-11 %), slower on case5 at 3 mm (5 %) and case7 at 2 mm (17 %, where
-  it sweeps 0.5 points more), and planned in about half the time (the greedy steps are the cost).
-* **Joining.** Every waypoint whose two neighbours can be joined by one direct move (inside the
-  margin, within the jump limit, passing the motion check) without losing a swept target voxel is
-  dropped.
+  4 % of it on the small realistic phantoms): those voxels count in a greedy move's gain too, but
+  the plan does not go on for them.
+* **Passes** (:mod:`.sweeps`): lines parallel to the axis at full tube speed, cylinder by cylinder,
+  inside the margin; they sweep half to four fifths of the target at the highest rate any move here
+  has.
+* **Stops for the rest** (:mod:`.cover_tour`): what the passes leave lies along the rim of the
+  reachable volume; a set cover of it by suction balls at reachable voxel centres, with a suction
+  step where a stop is reached and left outside the margin.
+* **One order** (:mod:`.two_opt`): the passes (each run either way) and the stops together, by
+  2-opt on the move time at the velocity limits from the plan's start.
+* **Greedy moves for what is still left** (usually none or a few; the moves into suction steps and
+  joins can leave a voxel): from the tour's end, each step the direct move to a reachable voxel
+  centre within ``jump_mm`` that keeps the tip inside the margin and sweeps the most still-unswept
+  voxels per second of motion; when none sweeps ``MIN_GAIN`` voxels, a relocation to the ball with
+  the most clot per second of the move to it. The plan ends when at most ``LEAVE_FRACTION`` (0.5 %)
+  of the hematoma's voxels of the target are left: the last ones would each need a stop of their own.
+* **Joining.** Every waypoint but a pass's ends whose two neighbours can be joined by one direct
+  move (inside the margin, within the jump limit, passing the motion check) without losing a swept
+  target voxel is dropped.
 
-The motion assembly is the shared one (:mod:`.planner`): moves within the jump limit that pass the
-motion check run directly, the others (relocations only) go through sheathed vias.
+Before the stops and the one order (a greedy path alone after the passes, in their boustrophedon
+order) the plans took 3.1-10.9x the sweep bound on the shipped cases at 2 and 3 mm suction; now
+1.9-3.9x, sweeping 0.1-1.2 points more (docs/notes.md).
+
+The motion assembly is the shared one (:mod:`.planner`): the passes run directly, other moves
+within the jump limit that pass the motion check too, the rest go through sheathed vias.
 
 Coverage here means the swept coverage (``swept_coverage`` in the metrics), computed from the
 executed tip path by the same code for every planner; ``coverage`` (voxels stopped at) is
@@ -298,8 +289,8 @@ def prune_indices(ws: Workspace, cover: SuctionGrid, q: np.ndarray, target: np.n
 
 
 class AspirationPlanner:
-    """A coordinated sweep along the axis, then a path grown for the suction radius: each move the one that
-    sweeps the most clot per second."""
+    """Passes along the axis at full speed and suction stops for what they leave, in the quickest order
+    2-opt finds, then greedy moves for anything still left (see the module docstring)."""
 
     name = "aspiration"
     dwells = False  # the path sweeps while it moves: a stop buys nothing
@@ -327,7 +318,7 @@ class AspirationPlanner:
         fixed[1:] |= is_pass  # the passes' ends stay: a pass is one move
         kept = prune_indices(ws, cover, q, target, params.jump_mm, fixed=fixed, direct=is_pass)
         q, direct = q[kept], is_pass[kept[:-1]] & (np.diff(kept) == 1)
-        if cand.start_q is not None:  # the plan puts the robot's configuration first itself
+        if cand.start_q is not None and len(q) > 1:  # the plan puts the robot's configuration first itself
             q, direct = q[1:], direct[1:]
         tips = transform_points(ws.robot_to_ras, ws.robot.fk(q))
         ijk = np.clip(cover.nearest(tips), 0, np.array(ws.hematoma.shape) - 1)

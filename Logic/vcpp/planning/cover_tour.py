@@ -17,8 +17,10 @@ near one particular rim voxel reaches. Growing a path into it move by move (the 
   swept coverage counts a voxel once it lies within the suction radius of a suction-on tip sample
   (the metric's rule for every move), so the step sweeps the stop's ball as a pass would.
 
-Measured against the greedy path alone after the same passes (the 14 shipped cases at 2 and 3 mm, see
-docs/notes.md): faster on all 28 runs, the in-margin swept coverage within 0.2 points or more.
+Measured against the greedy path alone after the same passes (the 14 shipped cases at 2 and 3 mm
+suction, docs/notes.md): the time over the sweep bound 3.1-10.9 -> 2.5-7.5 with the stops in sector
+order and 2-opt, 2.1-6.3 with the passes in the same order, faster on every one of the 28 runs for
+the same in-margin swept coverage or more (within 0.2 points).
 """
 
 from __future__ import annotations
