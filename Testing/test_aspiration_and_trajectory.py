@@ -324,9 +324,10 @@ def test_suction_is_off_on_moves_that_leave_the_margin_and_only_suction_on_moves
     assert out.metrics["suction_off_moves"] == int((~on[1:]).sum())
 
 
-def test_sweep_passes_run_parallel_to_the_axis_at_full_speed_inside_the_margin(case7_plans):
-    """Each pass of the coordinated sweep moves the outer tube alone (l2, alpha fixed): the tip goes
-    parallel to the entry axis at the tubes' speed, inside the margin by an independent 0.25 mm sampler."""
+def test_sweep_passes_run_helices_with_both_joints_at_their_limits_inside_the_margin(case7_plans):
+    """Each pass of the coordinated sweep keeps l2 and moves l1 and alpha together at their limits: the
+    tip on a helix about the entry axis (its distance from the axis and its climb per radian fixed) at
+    sqrt(v^2 + (d v_alpha)^2), inside the margin by an independent 0.25 mm sampler."""
     from vcpp.planning.planner import candidates
     from vcpp.planning.sweeps import sweep_path
 
@@ -339,16 +340,31 @@ def test_sweep_passes_run_parallel_to_the_axis_at_full_speed_inside_the_margin(c
     a, b = q[0::2], q[1::2]
     la1, la2 = robot.lengths(a)
     lb1, lb2 = robot.lengths(b)
-    assert np.allclose(la2, lb2) and np.allclose(a[:, 2], b[:, 2])  # the curve and the rotation stay
+    assert np.allclose(la2, lb2)  # the curve stays
     assert np.all(np.abs(lb1 - la1) >= 1.0 - 1e-9)
     axis = ws.robot_to_ras[:3, 2] / np.linalg.norm(ws.robot_to_ras[:3, 2])
-    for qa, qb in zip(a, b):
+    origin = ws.robot_to_ras[:3, 3]
+    helices = 0
+    for qa, qb, l2 in zip(a, b, la2):
         tips = _fine(ws, qa, qb)
-        d = tips[-1] - tips[0]
-        assert np.linalg.norm(np.cross(d / np.linalg.norm(d), axis)) < 1e-9  # parallel to the axis
         assert _inside_margin(ws, tips)
-        # the move takes its length at the tubes' speed: the tip goes at full speed
-        assert robot.move_time(qa, qb) == pytest.approx(np.linalg.norm(d) / robot.v_beta, rel=1e-9)
+        rel = tips - origin
+        along = rel @ axis
+        radial = np.linalg.norm(rel - along[:, None] * axis, axis=1)
+        d = robot.radial_offset(l2)
+        assert np.allclose(radial, d, atol=1e-6)  # on its cylinder all the way
+        dl1 = abs(float(robot.lengths(qb)[0] - robot.lengths(qa)[0]))
+        dalpha = abs(float(robot.angle_difference(qa[2], qb[2])))
+        t = robot.move_time(qa, qb)
+        assert t == pytest.approx(dl1 / robot.v_beta, rel=1e-9)  # l1 at its limit
+        if d > 1e-6:  # off the axis: alpha at its limit too, and the tip at the helix's speed
+            helices += 1
+            assert t == pytest.approx(dalpha / robot.v_alpha, rel=1e-9)
+            length = float(np.linalg.norm(np.diff(tips, axis=0), axis=1).sum())
+            assert length / t == pytest.approx(np.hypot(robot.v_beta, d * robot.v_alpha), rel=1e-3)
+        else:  # the axis itself: straight along it
+            assert np.linalg.norm(np.cross(tips[-1] - tips[0], axis)) < 1e-9
+    assert helices >= 10
     assert ws.motions_valid(a, b).all()
 
 

@@ -318,8 +318,8 @@ class AspirationPlanner:
         fixed[1:] |= is_pass  # the passes' ends stay: a pass is one move
         kept = prune_indices(ws, cover, q, target, params.jump_mm, fixed=fixed, direct=is_pass)
         q, direct = q[kept], is_pass[kept[:-1]] & (np.diff(kept) == 1)
-        if cand.start_q is not None and len(q) > 1:  # the plan puts the robot's configuration first itself
-            q, direct = q[1:], direct[1:]
+        if cand.start_q is not None:  # the plan puts the robot's configuration first itself
+            q, direct = q[1:], direct[1:]  # (nothing left to do: no stops, the plan is the start alone)
         tips = transform_points(ws.robot_to_ras, ws.robot.fk(q))
         ijk = np.clip(cover.nearest(tips), 0, np.array(ws.hematoma.shape) - 1)
         # a pass is long by design (it runs directly); every move is still motion-checked
@@ -328,4 +328,4 @@ class AspirationPlanner:
                  f"waypoints ({relocations} of them relocations) sweeps "
                  f"the {len(target)} voxels within {cand.aspiration_radius_mm:g} mm of a reachable tip but for at most "
                  f"{leave}; {len(q)} waypoints after joining"]
-        return Stops(q, tips, ijk, direct=direct, notes=notes)
+        return Stops(q, tips, ijk, direct=direct if len(q) else None, notes=notes)
