@@ -41,9 +41,10 @@ from .two_opt import ordered_path, shortest_order
 from .workspace import Workspace
 
 #: Line spacing over the suction radius: sqrt(2) leaves no gap between four lines' balls. Wider
-#: leaves gaps that the tail's suction stops fill: with them, 1.7 was quicker than 1.3, 1.5, 1.9 and
-#: 2.1 over the 14 shipped cases at 2 and 3 mm (geometric mean of the time over the bound 2.63 against
-#: 2.84, 2.74, 2.71, 2.70), for the same swept coverage within 0.1 points.
+#: leaves gaps that the tail's suction stops fill: with them (axis-parallel lines), 1.7 was quicker
+#: than 1.3, 1.5, 1.9 and 2.1 over the 14 shipped cases at 2 and 3 mm suction (geometric mean of the
+#: time over the bound 2.63 against 2.84, 2.74, 2.71, 2.70), for the same swept coverage within 0.1
+#: points; with helices 1.5 and 1.9 came within 1 % of 1.7 either way.
 SPACING = 1.7
 #: A pass shorter than this (mm of ``l1``) is left to the suction stops: a short line costs its moves.
 MIN_PASS_MM = 1.0
