@@ -170,3 +170,19 @@ brp_robot = _process_fixture(BRPRobotProcess)
 
 def waypoint_count(plan_file) -> int:
     return len(json.loads(Path(plan_file).read_text())["waypoints"])
+
+
+def fine_move_tips(ws, a, b, step=0.25):
+    """An independent sampler of the synchronous move a -> b: the tip at most ``step`` mm apart (RAS)."""
+    from vcpp.robot.entry import transform_points
+
+    rough = ws.robot.fk(ws.robot.interpolate(a, b, np.linspace(0.0, 1.0, 65)))
+    n = 2 + int(np.ceil(np.linalg.norm(np.diff(rough, axis=0), axis=1).sum() / step))
+    return transform_points(ws.robot_to_ras, ws.robot.fk(ws.robot.interpolate(a, b, np.linspace(0.0, 1.0, n))))
+
+
+def tips_inside_margin(ws, ras):
+    """Whether every RAS point's nearest voxel lies in the workspace's margin-shrunk volume."""
+    ijk = np.rint(ras @ ws.tips.ras_to_ijk[:3, :3].T + ws.tips.ras_to_ijk[:3, 3]).astype(int)
+    ok = np.all((ijk >= 0) & (ijk < np.array(ws.tips.shape)), axis=1)
+    return ok.all() and bool(ws.tips.mask[tuple(ijk.T)].all())

@@ -11,6 +11,7 @@ import pytest
 from scipy import ndimage
 
 from conftest import PHANTOMS, ellipsoid, labelmap_of, sphere, write_nrrd_labelmap
+from conftest import fine_move_tips as _fine, tips_inside_margin as _inside_margin
 from vcpp.plan.document import PlannerParams, PlanRequest
 from vcpp.planning.aspiration import LEAVE_FRACTION, move_tips
 from vcpp.planning.suction import ball_offsets
@@ -73,21 +74,6 @@ def _reachable_target(prep, radius):
     mark = np.zeros(ws.hematoma.shape, bool)
     mark[tuple(reach.indices[reach.reachable].T)] = True
     return (ndimage.distance_transform_edt(~mark, sampling=ws.hematoma.spacing) <= radius) & ws.hematoma.mask
-
-
-def _fine(ws, a, b, step=0.25):
-    """An independent sampler of the synchronous move a -> b: the tip at most ``step`` mm apart (RAS)."""
-    from vcpp.robot.entry import transform_points
-
-    rough = ws.robot.fk(ws.robot.interpolate(a, b, np.linspace(0.0, 1.0, 65)))
-    n = 2 + int(np.ceil(np.linalg.norm(np.diff(rough, axis=0), axis=1).sum() / step))
-    return transform_points(ws.robot_to_ras, ws.robot.fk(ws.robot.interpolate(a, b, np.linspace(0.0, 1.0, n))))
-
-
-def _inside_margin(ws, ras):
-    ijk = np.rint(ras @ ws.tips.ras_to_ijk[:3, :3].T + ws.tips.ras_to_ijk[:3, 3]).astype(int)  # nearest voxel
-    ok = np.all((ijk >= 0) & (ijk < np.array(ws.tips.shape)), axis=1)
-    return ok.all() and bool(ws.tips.mask[tuple(ijk.T)].all())
 
 
 def _aspiration_inputs(prep, radius=2.0):

@@ -7,7 +7,7 @@ import pytest
 from scipy import ndimage
 from scipy.spatial import cKDTree
 
-from conftest import PHANTOMS
+from conftest import PHANTOMS, fine_move_tips as _fine, tips_inside_margin as _inside_margin
 from vcpp.plan.document import PlannerParams, PlanRequest
 from vcpp.planning.aspiration import LEAVE_FRACTION, grow_path, prune_waypoints, sweep_swept
 from vcpp.planning.cover_tour import STEP_MM, cover_tour
@@ -54,19 +54,6 @@ def test_every_pass_runs_once_as_one_move_in_the_joint_order(case7_tail):
     given = {tuple(np.round(np.sort(p, axis=0).ravel(), 9)) for p in passes.reshape(-1, 2, 3)}
     assert ran == given and is_pass.sum() == len(passes) // 2
     assert np.allclose(tour[0], cand.q[cand.start])
-
-
-def _fine(ws, a, b, step=0.25):
-    """An independent sampler of the synchronous move a -> b: the tip at most ``step`` mm apart (RAS)."""
-    rough = ws.robot.fk(ws.robot.interpolate(a, b, np.linspace(0.0, 1.0, 65)))
-    n = 2 + int(np.ceil(np.linalg.norm(np.diff(rough, axis=0), axis=1).sum() / step))
-    return transform_points(ws.robot_to_ras, ws.robot.fk(ws.robot.interpolate(a, b, np.linspace(0.0, 1.0, n))))
-
-
-def _inside_margin(ws, ras):
-    ijk = np.rint(ras @ ws.tips.ras_to_ijk[:3, :3].T + ws.tips.ras_to_ijk[:3, 3]).astype(int)  # nearest voxel
-    ok = np.all((ijk >= 0) & (ijk < np.array(ws.tips.shape)), axis=1)
-    return ok.all() and bool(ws.tips.mask[tuple(ijk.T)].all())
 
 
 def test_the_stops_cover_what_the_passes_left_but_for_the_share_the_plan_may_leave(case7_tail):
