@@ -82,7 +82,10 @@ class Actuators:
         return self.robot.interpolate(qa, qb, np.array([f]))[0]
 
     def advance(self, conn: Connection) -> None:
-        """Move on: finish the current motion if its time is up and start the next queued one."""
+        """Move on: finish the current motion if its time is up and start the next queued one. A target
+        queued before the motion ended starts when it ended (the robot moves on without a pause, whenever
+        this loop gets to look), one that came later when it came."""
+        finished_at = None
         while True:
             if self.motion is not None:
                 i, qa, qb, t0, dur = self.motion
@@ -91,6 +94,7 @@ class Actuators:
                     return
                 self.q = qb.copy()
                 self.motion = None
+                finished_at = t0 + dur
                 if i < 0:  # the BRP target: arrival, then where the robot is
                     self._save_state()
                     self.log(event="reached", index=i, q=self.q.tolist())
@@ -107,8 +111,9 @@ class Actuators:
                 self.send(conn, status("MOVE_TO_TARGET", STATUS_OK, i, "REACHED"))
             if not self.queue:
                 return
-            i, q = self.queue.pop(0)
+            i, q, came = self.queue.pop(0)
             if i in self.suction_at:  # the plan switches the suction from this move on
                 self.suction = self.suction_at.pop(i)
             dur = self.time_scale * float(self.robot.move_time(self.q, q))
-            self.motion = (i, self.q.copy(), q, time.monotonic(), dur)
+            start = time.monotonic() if finished_at is None else max(finished_at, came)
+            self.motion = (i, self.q.copy(), q, start, dur)

@@ -82,7 +82,7 @@ class SimulatedController(Actuators):
         self._hardware_failed = False
         self.plan_id = ""
         self.progress: dict[str, int] = {}
-        self.queue: list[tuple[int, np.ndarray]] = []
+        self.queue: list[tuple[int, np.ndarray, float]] = []  # (index, joints, when it came)
         self.motion: tuple[int, np.ndarray, np.ndarray, float, float] | None = None
         self.sent = 0
         self._corrupted = False
@@ -340,7 +340,7 @@ class SimulatedController(Actuators):
                 self.send(conn, status(phase, STATUS_NOT_READY, 0, "HARDWARE_FAILURE", "the actuators failed: START_UP"))
             elif target is not None:
                 self.ready = True
-                self.queue.append((-1, target))  # the BRP target: STATUS MOVE_TO_TARGET when it is reached
+                self.queue.append((-1, target, time.monotonic()))  # BRP's target: STATUS MOVE_TO_TARGET once reached
                 self.advance(conn)
             elif self.session.stream and self.calibrated:
                 self.ready = True
@@ -471,7 +471,7 @@ class SimulatedController(Actuators):
         if reason is not None:
             self.refuse(conn, i, *reason)
             return
-        self.queue.append((i, q))
+        self.queue.append((i, q, time.monotonic()))
         self.send(conn, status("TARGET", STATUS_OK, i, "ACCEPTED"))
         self.advance(conn)
 
