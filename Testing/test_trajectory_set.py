@@ -59,6 +59,11 @@ def test_a_second_pass_through_the_same_burr_hole_takes_the_ball_the_first_canno
     for k in (1, 2):
         doc = load_plan(out / f"trajectory_{k}" / "plan.json")
         assert len(doc) > 0
+    # the set's figures are the plans' own: the first trajectory removes what its plan says (suction-on
+    # moves only)
+    first = json.loads((out / "trajectory_1" / "plan.json").read_text())["metrics"]
+    assert one["removed_ml"] == pytest.approx(first["removed_ml"], abs=1e-9)
+    for k in (1, 2):
         assert (out / f"trajectory_{k}.mrk.json").exists()
     assert (out / "plan_set.png").stat().st_size > 10_000
     assert "with  residual ml" in stdout and "burr hole" in stdout

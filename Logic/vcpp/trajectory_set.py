@@ -216,7 +216,8 @@ def plan_trajectory_set(request: PlanRequest, out_dir: str | os.PathLike, trajec
         res = plan_prepared(req_k, prep)
         if len(res.plan) == 0:
             break
-        swept, _, _ = sweep_split(prep.workspace, res.plan.q, request.aspiration_radius_mm, clot)
+        # with suction on only, as the plan's own figures count it
+        swept, _, _ = sweep_split(prep.workspace, res.plan.q, request.aspiration_radius_mm, clot, res.suction)
         swept_by.append(swept & residual)
         residual &= ~swept
         results.append((c, res))
