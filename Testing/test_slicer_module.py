@@ -228,14 +228,16 @@ def test_the_module_clicked_through_the_whole_workflow(gui, tmp_path):
     quiet(si)
 
     # 6. execute against a real controller process: progress, the robot moving in the scene, STOP
-    ctrl = Controller(tmp_path, "--time-scale", "0.002")
+    # (time scale 0.005: the plan takes its estimate / 200, some 5 s, while the loop below needs three
+    # looks at the moving robot, a few tenths of a second, whatever the machine: it waits on those looks)
+    ctrl = Controller(tmp_path, "--time-scale", "0.005")
     try:
         ui.portSpinBox.value = ctrl.port
         assert p.port == ctrl.port
         click(si, ui.executeButton)
         shown = []
         deadline = time.monotonic() + 60
-        while ui.progressBar.value < 0.3 * len(doc) and time.monotonic() < deadline:
+        while (len(shown) < 3 or ui.progressBar.value < 2) and time.monotonic() < deadline:
             si.process_events(0.1)
             if slicer.mrmlScene.GetFirstNodeByName("VCPP robot tip") is not None:
                 shown.append(check_robot_shown(doc))
