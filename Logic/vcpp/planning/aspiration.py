@@ -227,6 +227,33 @@ def move_covers(ws: Workspace, cover: SuctionGrid, q: np.ndarray, tips: np.ndarr
     return out
 
 
+def first_joins(ws: Workspace, cover: SuctionGrid, q: np.ndarray, tips: np.ndarray, jump_mm: float,
+                fixed: np.ndarray | None = None) -> dict:
+    """For every waypoint ``k`` (not ``fixed``) the direct move ``k-1 -> k+1``, checked in one batch as
+    :func:`prune_indices` checks a join: ``{(k-1, k+1): swept voxels}`` (padded flat) where it keeps the
+    margin, jumps at most ``jump_mm`` and passes the motion check, ``None`` where not."""
+    k = np.arange(1, len(q) - 1)
+    if fixed is not None:
+        k = k[~np.asarray(fixed, bool)[k]]
+    a, b = k - 1, k + 1
+    ok = np.linalg.norm(tips[b] - tips[a], axis=1) <= jump_mm
+    ok[ok] = moves_keep_margin(ws, q[a[ok]], q[b[ok]])
+    ok[ok] = ws.motions_valid(q[a[ok]], q[b[ok]])
+    out: dict = {(int(x), int(y)): None for x, y in zip(a, b)}
+    idx = np.nonzero(ok)[0]
+    if len(idx):
+        robot = ws.robot
+        qa, qb = q[a[idx]], q[b[idx]]
+        counts = np.maximum(motion_instants(robot, qa, qb, SAMPLE_MM), 2)  # move_tips' samples, all at once
+        qs, _ = robot.sample_moves(qa, qb, counts)
+        own, vox = cover.swept_by(transform_points(ws.robot_to_ras, robot.fk(qs)), np.repeat(np.arange(len(idx)), counts))
+        order = np.argsort(own, kind="stable")
+        parts = np.split(vox[order], np.searchsorted(own[order], np.arange(1, len(idx))))
+        for j, part in zip(idx, parts):
+            out[(int(a[j]), int(b[j]))] = np.sort(part)
+    return out
+
+
 def prune_waypoints(ws: Workspace, cover: SuctionGrid, q: np.ndarray, target: np.ndarray,
                     jump_mm: float) -> np.ndarray:
     """The waypoints :func:`prune_indices` keeps."""
@@ -255,6 +282,7 @@ def prune_indices(ws: Workspace, cover: SuctionGrid, q: np.ndarray, target: np.n
     nxt, prv = list(range(1, n + 1)), list(range(-1, n - 1))
     cover_of = {(i, i + 1): seg[i] for i in range(n - 1)}
     alive = np.ones(n, bool)
+    joins = first_joins(ws, cover, q, tips, jump_mm, fixed)  # most joins are tried with the first neighbours
     for _ in range(3):
         changed = False
         k = nxt[0]
@@ -264,16 +292,20 @@ def prune_indices(ws: Workspace, cover: SuctionGrid, q: np.ndarray, target: np.n
                 k = b
                 continue
             old1, old2 = cover_of[(a, k)], cover_of[(k, b)]
-            ok = np.linalg.norm(tips[b] - tips[a]) <= jump_mm
+            if (a, b) in joins:
+                new = joins[(a, b)]  # None: the join leaves the margin, jumps too far or fails the motion check
+                ok = new is not None
+            else:
+                ok = np.linalg.norm(tips[b] - tips[a]) <= jump_mm
+                if ok:
+                    ok, path = move_inside(ws, cover, q[a], q[b])
+                if ok:
+                    ok = bool(ws.motions_valid(q[a][None], q[b][None])[0])
+                new = cover.swept_by(path) if ok else None
             if ok:
-                ok, path = move_inside(ws, cover, q[a], q[b])
-            if ok:
-                new = cover.swept_by(path)
                 both = np.union1d(old1, old2)
                 only_here = both[(counts[both] - np.isin(both, old1) - np.isin(both, old2) <= 0) & is_target[both]]
                 ok = bool(np.isin(only_here, new, assume_unique=True).all())
-            if ok:
-                ok = bool(ws.motions_valid(q[a][None], q[b][None])[0])
             if ok:
                 counts[old1] -= 1
                 counts[old2] -= 1
