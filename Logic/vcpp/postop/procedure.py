@@ -155,6 +155,7 @@ def run_procedure(request: PlanRequest, out_dir: str | os.PathLike, rounds: int 
             rdir = out / f"round{k}"
             files = write_outputs(result, rdir, picture=False)
             doc = load_plan(files["plan"])
+            first_doc = doc if k == 1 else first_doc  # the plan on the pre-op scan: its lattice holds the clot
             say(f"round {k}: executing {len(doc)} waypoints on the simulated controller (port {ctl.port})")
             t0 = time.perf_counter()
             journal = rdir / "journal.jsonl"
@@ -203,7 +204,8 @@ def run_procedure(request: PlanRequest, out_dir: str | os.PathLike, rounds: int 
             if exhausted is None:
                 result = rr.result
                 continue
-            nxt = _next_trajectory(request, doc, post, t_frame, cone_deg) if used < trajectories else None
+            # on the first plan's lattice (a re-plan's own input is a post-op scan: no original there)
+            nxt = _next_trajectory(request, first_doc, post, t_frame, cone_deg) if used < trajectories else None
             if nxt is None:
                 stop = exhausted if used >= trajectories else f"{exhausted}; no other trajectory through the burr hole adds enough"
                 break
