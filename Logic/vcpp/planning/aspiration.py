@@ -355,9 +355,10 @@ class AspirationPlanner:
         tips = transform_points(ws.robot_to_ras, ws.robot.fk(q))
         ijk = np.clip(cover.nearest(tips), 0, np.array(ws.hematoma.shape) - 1)
         # a pass is long by design (it runs directly); every move is still motion-checked
-        notes = [f"aspiration planner: {len(passes) // 2} passes of the coordinated sweep and {n_stops} suction stops "
-                 f"({n_steps} with a suction step of their own) in one order, then a path of {len(grown) - 1} more "
-                 f"waypoints ({relocations} of them relocations) sweeps "
-                 f"the {len(target)} voxels within {cand.aspiration_radius_mm:g} mm of a reachable tip but for at most "
-                 f"{leave}; {len(q)} waypoints after joining"]
+        how = (f"{len(passes) // 2} passes of the coordinated sweep and {n_stops} suction stops ({n_steps} with a "
+               f"suction step of their own) in one order")
+        if len(grown) > 1:
+            how += f", then {len(grown) - 1} greedy moves ({relocations} of them relocations),"
+        notes = [f"aspiration planner: {how} sweep the {len(target)} voxels within {cand.aspiration_radius_mm:g} mm "
+                 f"of a reachable tip but for at most {leave}; {len(q)} waypoints after joining"]
         return Stops(q, tips, ijk, direct=direct if len(q) else None, notes=notes)
