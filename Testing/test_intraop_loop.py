@@ -13,6 +13,7 @@ import pytest
 from scipy import ndimage
 
 from conftest import PHANTOMS
+from test_whole_clot import two_spheres  # noqa: F401  (the fixture)
 from vcpp.outputs.files import write_outputs
 from vcpp.plan.document import PlanRequest, load_plan
 from vcpp.planning.pipeline import run_plan, warm_up
@@ -184,3 +185,21 @@ def test_procedure_with_brain_shift_and_a_moved_scanner_falls_round_by_round(tmp
     # the scans were in another frame: the registration file exists and the comparison used it
     assert (tmp_path / "round1" / "post_to_pre.txt").exists()
     assert float(rows[0]["measured_residual_ml"]) == pytest.approx(float(rows[0]["residual_ml"]), rel=0.03)
+
+
+def test_a_procedure_re_angles_after_a_re_planned_round_removes_too_little(two_spheres, tmp_path):  # noqa: F811
+    """With the brain-shift model the first trajectory's re-plans keep finding a little clot pushed into
+    reach; when a re-planned round removes less than --min-removed, the next round re-angles through the
+    burr hole (chosen on the first plan's lattice: a re-plan's own input is a post-op scan)."""
+    path, entry, target, near_ras, far_ras = two_spheres
+    traj = ["--entry=" + ",".join(map(str, entry)), "--target=" + ",".join(map(str, target))]
+    r = subprocess.run([sys.executable, "-m", "vcpp", "procedure", str(path), *traj, "--margin", "2", "--rounds", "3",
+                        "--stop-ml", "0", "--trajectories", "2", "--cone", "35", "--shift", "0.5", "--min-removed", "0.5",
+                        "--out", str(tmp_path)], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    rows = list(csv.DictReader((tmp_path / "rounds.csv").open()))
+    trajs = [int(x["trajectory"]) for x in rows]
+    k2 = trajs.index(2)  # the second trajectory was taken ...
+    assert k2 >= 2 and trajs[:k2] == [1] * k2  # ... after a re-planned round of the first
+    assert float(rows[k2 - 1]["removed_ml"]) < 0.5
+    assert float(rows[k2]["removed_ml"]) > 0.1 * len(far_ras) / 1000  # and it reaches the far ball

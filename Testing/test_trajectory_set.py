@@ -192,22 +192,3 @@ def test_a_procedure_re_angles_through_the_burr_hole_when_its_trajectory_is_done
     assert removed_by_second > 0.2 * far_ml
     residuals = [float(x["residual_ml"]) for x in rows]
     assert all(b <= a + 1e-9 for a, b in zip(residuals, residuals[1:]))
-
-
-def test_a_procedure_re_angles_after_a_re_planned_round_removes_too_little(two_spheres, tmp_path):  # noqa: F811
-    """With the brain-shift model the first trajectory's re-plans keep finding a little clot pushed into
-    reach; when a re-planned round removes less than --min-removed, the next round re-angles through the
-    burr hole (chosen on the first plan's lattice: a re-plan's own input is a post-op scan)."""
-    path, entry, target, near_ras, far_ras = two_spheres
-    r = subprocess.run([sys.executable, "-m", "vcpp", "procedure", str(path), *_traj(entry, target), "--margin", "2",
-                        "--rounds", "3", "--stop-ml", "0", "--trajectories", "2", "--cone", "35", "--shift", "0.5",
-                        "--min-removed", "0.5", "--out", str(tmp_path)], capture_output=True, text=True, timeout=300)
-    assert r.returncode == 0, r.stderr
-    import csv
-
-    rows = list(csv.DictReader((tmp_path / "rounds.csv").open()))
-    trajs = [int(x["trajectory"]) for x in rows]
-    k2 = trajs.index(2)  # the second trajectory was taken ...
-    assert k2 >= 2 and trajs[:k2] == [1] * k2  # ... after a re-planned round of the first
-    assert float(rows[k2 - 1]["removed_ml"]) < 0.5
-    assert float(rows[k2]["removed_ml"]) > 0.1 * len(far_ras) / 1000  # and it reaches the far ball
