@@ -10,7 +10,7 @@ from scipy.spatial import cKDTree
 from conftest import PHANTOMS, fine_move_tips as _fine, tips_inside_margin as _inside_margin
 from vcpp.plan.document import PlannerParams, PlanRequest
 from vcpp.planning.aspiration import LEAVE_FRACTION, grow_path, prune_waypoints, sweep_swept
-from vcpp.planning.cover_tour import STEP_MM, cover_tour
+from vcpp.planning.cover_tour import SHIFT_MM, STEP_MM, cover_tour
 from vcpp.planning.two_opt import shortest_order
 from vcpp.planning.pipeline import prepare, warm_up
 from vcpp.planning.planner import candidates
@@ -36,14 +36,14 @@ def case7_tail():
     passes = sweep_path(ws, cand, RADIUS)
     swept = sweep_swept(ws, cover, passes)
     leave = int(LEAVE_FRACTION * ws.hematoma.voxels)
-    tour, is_pass, n_stops, n_steps = cover_tour(ws, cover, cand, target, swept, passes, cand.q[cand.start], leave,
+    tour, is_pass, is_step, n_stops = cover_tour(ws, cover, cand, target, swept, passes, cand.q[cand.start], leave,
                                                  params.jump_mm)
-    # what each waypoint is: the start, a pass's end, a stop (a reachable voxel centre) or a suction step
+    n_steps = int(is_step.sum())
+    # what each waypoint is: the start, a pass's end, a stop or a suction step
     pass_end = np.zeros(len(tour), bool)
     pass_end[:-1] |= is_pass
     pass_end[1:] |= is_pass
-    tips = transform_points(ws.robot_to_ras, ws.robot.fk(tour))
-    at_stop = (cKDTree(cand.tips_ras).query(tips)[0] < 1e-6) & ~pass_end
+    at_stop = ~pass_end & ~is_step
     at_stop[0] = False
     return prep, params, cand, cover, target, passes, swept, leave, (tour, is_pass, pass_end, at_stop), n_stops, n_steps
 
@@ -69,9 +69,13 @@ def test_the_stops_cover_what_the_passes_left_but_for_the_share_the_plan_may_lea
     by_passes = cKDTree(np.vstack(samples)).query(voxels)[0] <= RADIUS
     left = ~by_passes
     assert left.sum() > 0.15 * len(voxels)  # the rim: what the passes leave is worth a tail of its own
-    # the stops are reachable voxel centres; their balls hold all of it but for the plan's share
+    # the stops are reachable voxel centres or within SHIFT_MM of one, inside the margin (nearest voxels)
     tips = transform_points(ws.robot_to_ras, ws.robot.fk(tour))
     assert at_stop.sum() == n_stops and n_steps == len(tour) - 1 - n_stops - pass_end[1:].sum()
+    off = cKDTree(cand.tips_ras).query(tips[at_stop])[0]
+    assert off.max() <= SHIFT_MM + 1e-9 and (off > 1e-6).any() and (off < 1e-6).any()
+    assert all(_inside_margin(ws, t[None]) for t in tips[at_stop]) and ws.valid(tour[at_stop]).all()
+    # and their balls hold all of what the passes left but for the plan's share
     by_stops = cKDTree(tips[at_stop]).query(voxels[left])[0] <= RADIUS + 1e-9
     assert (~by_stops).sum() <= leave + 0.002 * len(voxels)  # (the sampler's 0.25 mm against the plan's)
 

@@ -336,8 +336,9 @@ class AspirationPlanner:
         # (cover_tour), then greedy moves from its end for what its moves did not sweep
         passes = sweep_path(ws, cand, cand.aspiration_radius_mm)
         start = cand.start_q if cand.start_q is not None else cand.q[cand.start]
-        q, is_pass, n_stops, n_steps = cover_tour(ws, cover, cand, target, sweep_swept(ws, cover, passes), passes,
+        q, is_pass, is_step, n_stops = cover_tour(ws, cover, cand, target, sweep_swept(ws, cover, passes), passes,
                                                   start, leave, params.jump_mm)
+        n_steps = int(is_step.sum())
         tips = transform_points(ws.robot_to_ras, ws.robot.fk(q))
         swept = move_covers(ws, cover, q, tips, params.jump_mm, is_pass)
         swept = np.unique(np.concatenate(swept)) if swept else np.zeros(0, np.int64)

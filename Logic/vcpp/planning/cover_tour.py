@@ -6,9 +6,13 @@ near one particular rim voxel reaches. Growing a path into it move by move (the 
 :mod:`.aspiration`) swept it at a tenth of the passes' rate and turned the inner tube back and forth
 (16 full turns on case7 at a 3 mm suction radius). The tail is planned as a whole instead:
 
-* **Stops**: a greedy set cover of what is left: each stop the reachable voxel centre whose suction
-  ball holds the most still-unswept target voxels, until at most ``leave`` are left. A stop that
-  sweeps one voxel counts too: the tour reaches it in a second or two, the greedy path did not.
+* **Stops**: a greedy set cover of what is left by suction balls at reachable voxel centres and, on the
+  rim of the reachable set, at configurations :data:`SHIFT_MM` off them that are still inside the margin
+  by the rule every move is held to: each stop the one whose ball holds the most still-unswept target
+  voxels, until at most ``leave`` are left. A stop that sweeps one voxel counts too: the tour reaches
+  it in a second or two, the greedy path did not. The shifted stops are what the deepest of the rim
+  needs: a voxel the suction radius beyond the outermost reachable centre is in a centre's ball only
+  from its own nearest one.
 * **Order**: around the axis in one turning direction, a sector at a time (an arc of the suction
   radius at the stops' median distance from the axis), up and down the axis in turn; then 2-opt on
   the move time (:mod:`.two_opt`).
@@ -25,65 +29,107 @@ the same in-margin swept coverage or more (within 0.2 points).
 
 from __future__ import annotations
 
-import numpy as np
+import heapq
 
+import numpy as np
+from scipy import ndimage
+
+from ..robot.entry import transform_points
 from .interface import Candidates
-from .metrics import moves_keep_margin
+from .metrics import _cube_inside, moves_keep_margin
 from .suction import SuctionGrid
 from .two_opt import shortest_order
 from .workspace import Workspace
 
 #: The suction step at a stop that is reached and left with suction off (mm of ``l1`` or ``l2``).
 STEP_MM = 0.25
+#: How far a stop may sit off a reachable voxel centre on the rim (mm of ``l1``, of ``l2``, or of arc in
+#: the rotation), where it is still inside the margin by the rule every move is held to (its cube's
+#: corners in margin voxels: up to 0.375 voxel past a centre). Over the 14 shipped cases at 2 and 3 mm
+#: margins the time over the bound went 2.43 -> 2.09 (geometric mean), the worst 3.51 -> 3.18, with
+#: 0.2 mm no change (the ball's lattice counts do not move), 0.3 mm 2.14.
+SHIFT_MM = 0.35
 
 
-def cover_stops(cover: SuctionGrid, cand: Candidates, need: np.ndarray, is_target: np.ndarray,
+def stop_candidates(ws: Workspace, cand: Candidates) -> np.ndarray:
+    """Where a stop may be (configurations (n, 3)): every reachable voxel centre, and for those on the rim
+    of the reachable set (a face neighbour not reachable) the six configurations :data:`SHIFT_MM` off in
+    ``l1``, ``l2`` or the rotation that stay inside the margin by the cube rule and valid: a stop there
+    reaches deeper into the clot beyond the rim, where a ball at the centre only grazes it."""
+    robot = ws.robot
+    mark = np.zeros(ws.hematoma.shape, bool)
+    mark[tuple(cand.voxel.T)] = True
+    rim = np.nonzero((mark & ~ndimage.binary_erosion(mark, border_value=0))[tuple(cand.voxel.T)])[0]
+    l1, l2 = robot.lengths(cand.q[rim])
+    arc = SHIFT_MM / np.maximum(cand.radial[rim], SHIFT_MM)  # rad: SHIFT_MM of arc, at most a radian
+    shifted = np.vstack([robot.config(l1 + d1, l2 + d2, cand.q[rim, 2] + da * arc)
+                         for d1, d2, da in ((SHIFT_MM, 0, 0), (-SHIFT_MM, 0, 0), (0, SHIFT_MM, 0), (0, -SHIFT_MM, 0),
+                                            (0, 0, 1), (0, 0, -1))])
+    shifted = shifted[robot.within_limits(shifted)]
+    ijk = ws.tips.ras_to_ijk_points(transform_points(ws.robot_to_ras, robot.fk(shifted)))
+    step = ws.hematoma.voxel_size / 4  # the suction rule's cube (metrics.moves_keep_margin)
+    shifted = shifted[_cube_inside(np.ascontiguousarray(ijk), 0.5 * step / ws.tips.voxel_size, ws.tips.mask)]
+    return np.vstack([cand.q, shifted[ws.valid(shifted)]])
+
+
+def cover_stops(ws: Workspace, cover: SuctionGrid, q: np.ndarray, need: np.ndarray, is_target: np.ndarray,
                 leave: int) -> np.ndarray:
-    """Candidate indices of the stops: greedy set cover of the target voxels still marked in ``need``
-    (padded flat mask, updated in place) by suction balls at reachable voxel centres, until at most
-    ``leave`` target voxels are left or no ball holds one."""
-    density = cover.density(np.nonzero(need & is_target)[0])
-    cand_flat = cover.flat(np.clip(cover.nearest(cand.tips_ras), 0, cover.shape - 1))
-    left = int(np.count_nonzero(need & is_target))
+    """Indices into ``q`` (where stops may be) of the stops: greedy set cover of the target voxels still
+    marked in ``need`` (padded flat mask, updated in place) by the suction balls at ``q`` (the exact rule),
+    until at most ``leave`` target voxels are left or no ball holds one. Lazy: a ball's count is brought
+    up to date only when it comes to the top (a count only falls)."""
+    tips = transform_points(ws.robot_to_ras, ws.robot.fk(q))
+    own, vox = cover.swept_by(tips, np.arange(len(q)))
+    order = np.argsort(own, kind="stable")
+    own, vox = own[order], vox[order]
+    starts = np.searchsorted(own, np.arange(len(q) + 1))
+    want = need & is_target
+    counts = np.add.reduceat(want[vox].astype(np.int64), starts[:-1]) if len(vox) else np.zeros(len(q), np.int64)
+    counts[starts[:-1] == starts[1:]] = 0
+    heap = [(-int(c), i) for i, c in enumerate(counts) if c > 0]
+    heapq.heapify(heap)
+    left = int(np.count_nonzero(want))
     stops = []
-    while left > leave:
-        here = density[cand_flat]
-        k = int(np.argmax(here))
-        if here[k] < 1:
-            break
-        vox = cover.swept_by(cand.tips_ras[k][None])
-        got = vox[need[vox] & is_target[vox]]
-        need[got] = False
-        np.subtract.at(density, (got[:, None] - cover.dflat[None]).ravel(), 1)
-        left -= len(got)
-        stops.append(k)
+    while heap and left > leave:
+        _, i = heapq.heappop(heap)
+        ball = vox[starts[i]:starts[i + 1]]
+        now = int(np.count_nonzero(want[ball]))
+        if now == 0:
+            continue
+        if heap and now < -heap[0][0]:
+            heapq.heappush(heap, (-now, i))  # another ball holds more now: look again later
+            continue
+        want[ball] = False
+        need[ball] = False
+        left -= now
+        stops.append(i)
     return np.array(stops, np.int64)
 
 
-def sector_order(ws: Workspace, cand: Candidates, stops: np.ndarray, alpha0: float, radius_mm: float) -> np.ndarray:
-    """``stops`` ordered around the axis from rotation ``alpha0`` (rad) in one direction, a sector at a
-    time, the tips' position along the axis up and down in turn."""
-    d = cand.radial[stops]
+def sector_order(ws: Workspace, q: np.ndarray, alpha0: float, radius_mm: float) -> np.ndarray:
+    """The order (indices into the stops ``q``) around the axis from rotation ``alpha0`` (rad) in one
+    direction, a sector at a time, the tips' position along the axis up and down in turn."""
+    d = ws.robot.tip_offset(q)
     off = d > 1e-6
     width = radius_mm / (float(np.median(d[off])) if off.any() else 1.0)
-    sector = np.floor(np.mod(cand.q[stops, 2] - alpha0, 2 * np.pi) / width).astype(np.int64)
-    z = ws.robot.fk(cand.q[stops])[:, 2]
-    return stops[np.lexsort((np.where(sector % 2 == 0, z, -z), sector))]
+    sector = np.floor(np.mod(q[:, 2] - alpha0, 2 * np.pi) / width).astype(np.int64)
+    z = ws.robot.fk(q)[:, 2]
+    return np.lexsort((np.where(sector % 2 == 0, z, -z), sector))
 
 
-def suction_steps(ws: Workspace, q: np.ndarray, is_pass: np.ndarray) -> tuple[np.ndarray, np.ndarray, int]:
+def suction_steps(ws: Workspace, q: np.ndarray, is_pass: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """``q`` (the first the configuration the path starts from) with a suction step after every waypoint
     whose moves in and out both leave the margin: a move of :data:`STEP_MM` in ``l2`` inwards, or in
     ``l1``, that keeps the margin and passes the motion check. ``is_pass`` (per move) marks the passes
-    (a step never splits one: a pass keeps the margin). Returns the path, its ``is_pass`` and how many
-    steps."""
+    (a step never splits one: a pass keeps the margin). Returns the path, its ``is_pass`` and per
+    waypoint whether it is a step."""
     robot = ws.robot
     keeps = moves_keep_margin(ws, q[:-1], q[1:])
     arrive_off = np.concatenate([[False], ~keeps])
     leave_off = np.append(~keeps, True)
     need = np.nonzero(arrive_off & leave_off)[0]  # waypoint indices into q
     if not len(need):
-        return q, is_pass, 0
+        return q, is_pass, np.zeros(len(q), bool)
     l1, l2 = robot.lengths(q[need])
     found = np.zeros(len(need), bool)
     steps = np.zeros((len(need), 3))
@@ -98,29 +144,33 @@ def suction_steps(ws: Workspace, q: np.ndarray, is_pass: np.ndarray) -> tuple[np
         steps[todo[ok]] = trial[ok]
         found[todo[ok]] = True
     at = need[found]
-    return np.insert(q, at + 1, steps[found], axis=0), np.insert(is_pass, at, False), int(found.sum())
+    is_step = np.insert(np.zeros(len(q), bool), at + 1, True)
+    return np.insert(q, at + 1, steps[found], axis=0), np.insert(is_pass, at, False), is_step
 
 
 def cover_tour(ws: Workspace, cover: SuctionGrid, cand: Candidates, target: np.ndarray, swept: np.ndarray,
-               passes: np.ndarray, start: np.ndarray, leave: int, jump_mm: float) -> tuple[np.ndarray, np.ndarray, int, int]:
+               passes: np.ndarray, start: np.ndarray, leave: int, jump_mm: float
+               ) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
     """The passes (waypoints (2 k, 3), entry and exit of each, from :func:`.sweeps.sweep_path`) and the
     stops for what they leave (see the module docstring), in one order from configuration ``start``:
-    the waypoints (n, 3), ``start`` first; per move whether it is a pass; how many stops and how many
-    suction steps. ``target``: padded flat voxels to sweep, ``swept`` those the passes sweep; the stops
-    leave at most ``leave`` of them."""
+    the waypoints (n, 3), ``start`` first; per move whether it is a pass; per waypoint whether it is a
+    suction step; how many stops. ``target``: padded flat voxels to sweep, ``swept`` those the passes
+    sweep; the stops leave at most ``leave`` of them."""
     is_target = np.zeros(cover.size, bool)
     is_target[target] = True
     need = is_target.copy()
     need[np.asarray(swept, np.int64)] = False
-    stops = cover_stops(cover, cand, need, is_target, leave)
+    where = stop_candidates(ws, cand)
+    stops = where[cover_stops(ws, cover, where, need, is_target, leave)]
     start = np.asarray(start, float)
     pieces = np.asarray(passes, float).reshape(-1, 2, 3)
     alpha_end = float(pieces[-1, 1, 2]) if len(pieces) else float(start[2])
-    stops = sector_order(ws, cand, stops, alpha_end, cover.radius) if len(stops) else stops
+    if len(stops):
+        stops = stops[sector_order(ws, stops, alpha_end, cover.radius)]
     # pieces: the start, the passes in their order, the stops in theirs; then 2-opt over all of them
-    ends = np.concatenate([np.stack([start, start])[None], pieces, np.repeat(cand.q[stops][:, None], 2, axis=1)])
+    ends = np.concatenate([np.stack([start, start])[None], pieces, np.repeat(stops[:, None], 2, axis=1)])
     on_axis = np.zeros(ends.shape[:2], bool)
-    on_axis[1 + len(pieces):] = cand.on_axis[stops][:, None]
+    on_axis[1 + len(pieces):] = (ws.robot.tip_offset(stops) < 1e-6)[:, None]
     order, flipped = shortest_order(ws, ends, on_axis, jump_mm)
     q, is_pass = [], []
     for piece, flip in zip(order, flipped):
@@ -135,5 +185,5 @@ def cover_tour(ws: Workspace, cover: SuctionGrid, cand: Candidates, target: np.n
     for i in np.nonzero(on_axis)[0]:
         if i and not (is_pass[i - 1] or (i < len(is_pass) and is_pass[i])):
             q[i, 2] = q[i - 1, 2]  # a stop on the axis has no rotation of its own: do not turn
-    q, is_pass, n_steps = suction_steps(ws, q, is_pass)
-    return q, is_pass, len(stops), n_steps
+    q, is_pass, is_step = suction_steps(ws, q, is_pass)
+    return q, is_pass, is_step, len(stops)
