@@ -242,11 +242,8 @@ def first_joins(ws: Workspace, cover: SuctionGrid, q: np.ndarray, tips: np.ndarr
     out: dict = {(int(x), int(y)): None for x, y in zip(a, b)}
     idx = np.nonzero(ok)[0]
     if len(idx):
-        robot = ws.robot
-        qa, qb = q[a[idx]], q[b[idx]]
-        counts = np.maximum(motion_instants(robot, qa, qb, SAMPLE_MM), 2)  # move_tips' samples, all at once
-        qs, _ = robot.sample_moves(qa, qb, counts)
-        own, vox = cover.swept_by(transform_points(ws.robot_to_ras, robot.fk(qs)), np.repeat(np.arange(len(idx)), counts))
+        _, counts, _, _, samples = sample_moves(ws, cover, q[a[idx]], q[b[idx]], SAMPLE_MM)  # move_tips' samples
+        own, vox = cover.swept_by(samples, np.repeat(np.arange(len(idx)), counts))
         order = np.argsort(own, kind="stable")
         parts = np.split(vox[order], np.searchsorted(own[order], np.arange(1, len(idx))))
         for j, part in zip(idx, parts):

@@ -36,7 +36,7 @@ from scipy import ndimage
 
 from ..robot.entry import transform_points
 from .interface import Candidates
-from .metrics import _cube_inside, moves_keep_margin
+from .metrics import moves_keep_margin, tips_keep_margin
 from .suction import SuctionGrid
 from .two_opt import shortest_order
 from .workspace import Workspace
@@ -66,9 +66,7 @@ def stop_candidates(ws: Workspace, cand: Candidates) -> np.ndarray:
                          for d1, d2, da in ((SHIFT_MM, 0, 0), (-SHIFT_MM, 0, 0), (0, SHIFT_MM, 0), (0, -SHIFT_MM, 0),
                                             (0, 0, 1), (0, 0, -1))])
     shifted = shifted[robot.within_limits(shifted)]
-    ijk = ws.tips.ras_to_ijk_points(transform_points(ws.robot_to_ras, robot.fk(shifted)))
-    step = ws.hematoma.voxel_size / 4  # the suction rule's cube (metrics.moves_keep_margin)
-    shifted = shifted[_cube_inside(np.ascontiguousarray(ijk), 0.5 * step / ws.tips.voxel_size, ws.tips.mask)]
+    shifted = shifted[tips_keep_margin(ws, shifted)]
     return np.vstack([cand.q, shifted[ws.valid(shifted)]])
 
 

@@ -188,12 +188,16 @@ def moves_keep_margin(ws: Workspace, qa: np.ndarray, qb: np.ndarray) -> np.ndarr
     if not len(qa):
         return np.zeros(0, bool)
     robot = ws.robot
-    step = ws.hematoma.voxel_size / 4
-    counts = np.maximum(motion_instants(robot, qa, qb, step), 2)
+    counts = np.maximum(motion_instants(robot, qa, qb, ws.hematoma.voxel_size / 4), 2)
     qs, starts = robot.sample_moves(qa, qb, counts)
-    ijk = ws.tips.ras_to_ijk_points(transform_points(ws.robot_to_ras, robot.fk(qs)))
-    inside = _cube_inside(np.ascontiguousarray(ijk), 0.5 * step / ws.tips.voxel_size, ws.tips.mask)
-    return np.logical_and.reduceat(inside, starts)
+    return np.logical_and.reduceat(tips_keep_margin(ws, qs), starts)
+
+
+def tips_keep_margin(ws: Workspace, q: np.ndarray) -> np.ndarray:
+    """Per configuration: whether its tip is inside the margin-shrunk volume by the suction rule's cube
+    (half a quarter voxel about it, every corner's nearest voxel in the volume; :func:`moves_keep_margin`)."""
+    ijk = ws.tips.ras_to_ijk_points(transform_points(ws.robot_to_ras, ws.robot.fk(np.atleast_2d(q))))
+    return _cube_inside(np.ascontiguousarray(ijk), 0.5 * (ws.hematoma.voxel_size / 4) / ws.tips.voxel_size, ws.tips.mask)
 
 
 @njit(cache=True)

@@ -34,9 +34,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..robot.entry import transform_points
 from .interface import Candidates
-from .metrics import _cube_inside, moves_keep_margin
+from .metrics import moves_keep_margin, tips_keep_margin
 from .two_opt import ordered_path, shortest_order
 from .workspace import Workspace
 
@@ -95,8 +94,7 @@ def passes_on_cylinder(ws: Workspace, d_mm: float, alphas: np.ndarray, l1_range:
     l1 = np.linspace(lo, hi, int(np.ceil((hi - lo) * stretch / step)) + 1)
     L1, A0 = np.meshgrid(l1, alphas, indexing="ij")  # (samples, lines)
     q = robot.config(L1.ravel(), np.full(L1.size, l2), (A0 + turn * (L1 - lo)).ravel())
-    ijk = ws.tips.ras_to_ijk_points(transform_points(ws.robot_to_ras, robot.fk(q)))
-    ok = _cube_inside(np.ascontiguousarray(ijk), 0.5 * step / ws.tips.voxel_size, ws.tips.mask)
+    ok = tips_keep_margin(ws, q)
     ok[ok] = ws.valid(q[ok])
     ok = ok.reshape(L1.shape)
     found = []
