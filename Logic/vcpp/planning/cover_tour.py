@@ -33,6 +33,7 @@ import heapq
 
 import numpy as np
 from scipy import ndimage
+from scipy.spatial import cKDTree
 
 from ..robot.entry import transform_points
 from .interface import Candidates
@@ -76,13 +77,19 @@ def cover_stops(ws: Workspace, cover: SuctionGrid, q: np.ndarray, need: np.ndarr
     marked in ``need`` (padded flat mask, updated in place) by the suction balls at ``q`` (the exact rule),
     until at most ``leave`` target voxels are left or no ball holds one. Lazy: a ball's count is brought
     up to date only when it comes to the top (a count only falls)."""
+    want = need & is_target
+    if not want.any():
+        return np.zeros(0, np.int64)
     tips = transform_points(ws.robot_to_ras, ws.robot.fk(q))
-    own, vox = cover.swept_by(tips, np.arange(len(q)))
+    # only the balls that hold something left are counted (the passes sweep most of the target)
+    left_ras = ws.hematoma.ijk_to_ras_points(cover.centres(np.nonzero(want)[0]).astype(float))
+    useful = np.nonzero(cKDTree(left_ras).query(tips, distance_upper_bound=cover.radius + 1e-9)[0] <= cover.radius + 1e-9)[0]
+    q_index, tips = useful, tips[useful]
+    own, vox = cover.swept_by(tips, np.arange(len(tips)))
     order = np.argsort(own, kind="stable")
     own, vox = own[order], vox[order]
-    starts = np.searchsorted(own, np.arange(len(q) + 1))
-    want = need & is_target
-    counts = np.add.reduceat(want[vox].astype(np.int64), starts[:-1]) if len(vox) else np.zeros(len(q), np.int64)
+    starts = np.searchsorted(own, np.arange(len(tips) + 1))
+    counts = np.add.reduceat(want[vox].astype(np.int64), starts[:-1]) if len(vox) else np.zeros(len(tips), np.int64)
     counts[starts[:-1] == starts[1:]] = 0
     heap = [(-int(c), i) for i, c in enumerate(counts) if c > 0]
     heapq.heapify(heap)
@@ -100,7 +107,7 @@ def cover_stops(ws: Workspace, cover: SuctionGrid, q: np.ndarray, need: np.ndarr
         want[ball] = False
         need[ball] = False
         left -= now
-        stops.append(i)
+        stops.append(q_index[i])
     return np.array(stops, np.int64)
 
 
