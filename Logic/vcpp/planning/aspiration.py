@@ -9,12 +9,13 @@ whole path, so the tip need not stop at every voxel centre, and a move sweeps as
   ones that are not reachable themselves and sweep a little beyond the target from there (up to
   4 % of it on the small realistic phantoms): those voxels count in a greedy move's gain too, but
   the plan does not go on for them.
-* **Passes** (:mod:`.sweeps`): lines parallel to the axis at full tube speed, cylinder by cylinder,
-  inside the margin; they sweep half to four fifths of the target at the highest rate any move here
-  has.
+* **Passes** (:mod:`.sweeps`): helices about the axis, the tubes sliding and the inner tube turning
+  at their limits together, cylinder by cylinder, inside the margin; they sweep half to four fifths
+  of the target at the highest rate any move here has.
 * **Stops for the rest** (:mod:`.cover_tour`): what the passes leave lies along the rim of the
-  reachable volume; a set cover of it by suction balls at reachable voxel centres, with a suction
-  step where a stop is reached and left outside the margin.
+  reachable volume; a set cover of it by suction balls at reachable voxel centres (on the rim also
+  up to 0.35 mm off them, still inside the margin), with a suction step where a stop is reached and
+  left outside the margin.
 * **One order** (:mod:`.two_opt`): the passes (each run either way) and the stops together, by
   2-opt on the move time at the velocity limits from the plan's start.
 * **Greedy moves for what is still left** (usually none or a few; the moves into suction steps and
@@ -27,9 +28,9 @@ whole path, so the tip need not stop at every voxel centre, and a move sweeps as
   move (inside the margin, within the jump limit, passing the motion check) without losing a swept
   target voxel is dropped.
 
-Before the stops and the one order (a greedy path alone after the passes, in their boustrophedon
-order) the plans took 3.1-10.9x the sweep bound on the shipped cases at 2 and 3 mm suction; now
-1.9-3.9x, sweeping 0.1-1.2 points more (docs/notes.md).
+Before the stops and the one order (a greedy path alone after axis-parallel passes, in their
+boustrophedon order) the plans took 3.1-10.9x the sweep bound on the shipped cases at 2 and 3 mm
+suction; now 1.5-3.4x, the in-margin sweep within 0.21 points of VCPP's or above it (docs/notes.md).
 
 The motion assembly is the shared one (:mod:`.planner`): the passes run directly, other moves
 within the jump limit that pass the motion check too, the rest go through sheathed vias.
@@ -243,11 +244,9 @@ def first_joins(ws: Workspace, cover: SuctionGrid, q: np.ndarray, tips: np.ndarr
     idx = np.nonzero(ok)[0]
     if len(idx):
         _, counts, _, _, samples = sample_moves(ws, cover, q[a[idx]], q[b[idx]], SAMPLE_MM)  # move_tips' samples
-        own, vox = cover.swept_by(samples, np.repeat(np.arange(len(idx)), counts))
-        order = np.argsort(own, kind="stable")
-        parts = np.split(vox[order], np.searchsorted(own[order], np.arange(1, len(idx))))
-        for j, part in zip(idx, parts):
-            out[(int(a[j]), int(b[j]))] = np.sort(part)
+        starts, vox = cover.swept_each(samples, np.repeat(np.arange(len(idx)), counts), len(idx))
+        for n, j in enumerate(idx):
+            out[(int(a[j]), int(b[j]))] = np.sort(vox[starts[n]:starts[n + 1]])
     return out
 
 
@@ -263,8 +262,8 @@ def prune_indices(ws: Workspace, cover: SuctionGrid, q: np.ndarray, target: np.n
 
     A waypoint ``k`` (not marked ``fixed``) goes when the move ``k-1 -> k+1`` jumps at most ``jump_mm``,
     keeps the tip in the margin-shrunk volume, passes the motion check, and sweeps every target voxel
-    that only the two moves through ``k`` swept (with the tip inside the margin). Counts of how many moves sweep each
-    voxel make each test local. ``direct`` (per move): moves that run directly whatever their length.
+    that only the two moves through ``k`` swept (with the tip inside the margin). Counts of how many
+    moves sweep each voxel make each test local. ``direct`` (per move): moves that run directly whatever their length.
     Returns the indices of the waypoints kept."""
     n = len(q)
     if n < 3:
@@ -318,8 +317,8 @@ def prune_indices(ws: Workspace, cover: SuctionGrid, q: np.ndarray, target: np.n
 
 
 class AspirationPlanner:
-    """Passes along the axis at full speed and suction stops for what they leave, in the quickest order
-    2-opt finds, then greedy moves for anything still left (see the module docstring)."""
+    """Helical passes and suction stops for what they leave, in the quickest order 2-opt finds, then greedy
+    moves for anything still left (see the module docstring)."""
 
     name = "aspiration"
     dwells = False  # the path sweeps while it moves: a stop buys nothing

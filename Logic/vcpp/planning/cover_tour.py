@@ -83,12 +83,10 @@ def cover_stops(ws: Workspace, cover: SuctionGrid, q: np.ndarray, need: np.ndarr
     tips = transform_points(ws.robot_to_ras, ws.robot.fk(q))
     # only the balls that hold something left are counted (the passes sweep most of the target)
     left_ras = ws.hematoma.ijk_to_ras_points(cover.centres(np.nonzero(want)[0]).astype(float))
-    useful = np.nonzero(cKDTree(left_ras).query(tips, distance_upper_bound=cover.radius + 1e-9)[0] <= cover.radius + 1e-9)[0]
-    q_index, tips = useful, tips[useful]
-    own, vox = cover.swept_by(tips, np.arange(len(tips)))
-    order = np.argsort(own, kind="stable")
-    own, vox = own[order], vox[order]
-    starts = np.searchsorted(own, np.arange(len(tips) + 1))
+    reach = cover.radius + 1e-9
+    q_index = np.nonzero(cKDTree(left_ras).query(tips, distance_upper_bound=reach)[0] <= reach)[0]
+    tips = tips[q_index]
+    starts, vox = cover.swept_each(tips, np.arange(len(tips)), len(tips))
     counts = np.add.reduceat(want[vox].astype(np.int64), starts[:-1]) if len(vox) else np.zeros(len(tips), np.int64)
     counts[starts[:-1] == starts[1:]] = 0
     heap = [(-int(c), i) for i, c in enumerate(counts) if c > 0]

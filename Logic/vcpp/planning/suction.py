@@ -166,6 +166,13 @@ class SuctionGrid:
             return np.sort(out_idx[:n])
         return out_owner[:n], out_idx[:n]
 
+    def swept_each(self, ras: np.ndarray, owner: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
+        """What each of ``n`` owners' points sweeps (:meth:`swept_by` with ``owner``), grouped: owner ``i``'s
+        voxels (padded flat, each once) are ``flat[starts[i]:starts[i + 1]]``."""
+        own, flat = self.swept_by(ras, owner)
+        order = np.argsort(own, kind="stable")
+        return np.searchsorted(own[order], np.arange(n + 1)), flat[order]
+
     def nearest(self, ras: np.ndarray) -> np.ndarray:
         """Nearest-voxel indices (n, 3) of RAS points, unclipped."""
         return np.rint(ras @ self.ras_to_ijk[:3, :3].T + self.ras_to_ijk[:3, 3]).astype(np.int64)
