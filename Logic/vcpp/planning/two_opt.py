@@ -123,7 +123,14 @@ def shortest_order(ws: Workspace, ends: np.ndarray, on_axis: np.ndarray, jump_mm
     keys = np.unique(np.minimum(x, y) * (2 * m) + np.maximum(x, y))
     x, y = keys // (2 * m), keys % (2 * m)
     tried = (x // 2 != y // 2) & (np.linalg.norm(tips[y] - tips[x], axis=1) <= jump_mm)
-    bad = keys[tried][~ws.motions_valid(q[x[tried]], q[y[tried]])]
+    # a stop's two ends are one configuration: each move between configurations is checked once
+    same = np.all(q[0::2] == q[1::2], axis=1)
+    config = np.arange(2 * m)
+    config[1::2][same] -= 1
+    cx, cy = config[x[tried]], config[y[tried]]
+    pairs, back = np.unique(np.minimum(cx, cy) * (2 * m) + np.maximum(cx, cy), return_inverse=True)
+    fails = ~ws.motions_valid(q[pairs // (2 * m)], q[pairs % (2 * m)])
+    bad = keys[tried][fails[back.ravel()]]
     for _ in range(FAILED_CHECK_RUNS):
         _two_opt(order, flip, neighbours, q, tips, l1, l2, axis, bad, robot.v_beta, robot.v_alpha,
                  robot.free_rotation, float(jump_mm), ROUNDS)
