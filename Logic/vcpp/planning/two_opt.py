@@ -5,7 +5,9 @@ run either way). The path starts at the first piece, which stays first; between 
 makes one synchronous move at the velocity limits (the slowest joint sets the pace, the rotation
 wrapped when it is free). 2-opt reverses a stretch of the path (and so the direction of every pass in
 it) wherever that shortens the total time of the moves between pieces; the passes' own time does not
-change. Each piece's end is tried only against the :data:`NEIGHBOURS` piece ends nearest in time.
+change. Each piece's end is tried only against the :data:`NEIGHBOURS` configurations nearest in time
+(a stop's two ends are one: counted once, 32 distinct stops instead of 16 twice took the 14 shipped
+cases at 2 and 3 mm margins from 2.08 to 2.07x the sweep bound, the worst 3.18 -> 3.06).
 
 A move that the motion assembly will send through the retraction path (a tip jump over ``jump_mm``,
 or a motion that fails the motion check) costs that path: sheathe, move, unsheathe. The moves between
@@ -31,7 +33,7 @@ NEIGHBOURS = 32
 
 
 @njit(cache=True)
-def _move_s(q, tips, l1, l2, on_axis, bad, x, y, v_beta, v_alpha, free, jump):  # pragma: no cover - compiled
+def _move_s(q, tips, l1, l2, on_axis, config, bad, x, y, v_beta, v_alpha, free, jump):  # pragma: no cover - compiled
     """Seconds of the move between piece ends ``x`` and ``y``: direct at the velocity limits, or through
     the retraction path when it jumps too far or is known to fail the motion check."""
     da = q[y, 2] - q[x, 2]
@@ -41,7 +43,8 @@ def _move_s(q, tips, l1, l2, on_axis, bad, x, y, v_beta, v_alpha, free, jump):  
         da = 0.0  # a tip on the axis takes whatever rotation it is given
     rot = abs(da) / v_alpha
     n = q.shape[0]
-    key = min(x, y) * n + max(x, y)
+    cx, cy = config[x], config[y]  # failed checks are known by configuration
+    key = min(cx, cy) * n + max(cx, cy)
     known_bad = False
     if bad.shape[0] > 0:
         p = np.searchsorted(bad, key)
@@ -53,10 +56,11 @@ def _move_s(q, tips, l1, l2, on_axis, bad, x, y, v_beta, v_alpha, free, jump):  
 
 
 @njit(cache=True)
-def _two_opt(order, flip, neighbours, q, tips, l1, l2, on_axis, bad, v_beta, v_alpha, free, jump,
+def _two_opt(order, flip, neighbours, single, q, tips, l1, l2, on_axis, config, bad, v_beta, v_alpha, free, jump,
              rounds):  # pragma: no cover - compiled
     """2-opt in place on pieces ``order`` (piece indices, the first fixed) run ``flip``-ped or not; piece
-    ``i``'s ends are ``2 i`` and ``2 i + 1`` (entry and exit unflipped)."""
+    ``i``'s ends are ``2 i`` and ``2 i + 1`` (entry and exit unflipped); a ``single`` piece (a stop) has
+    one configuration, either end of it stands for the piece."""
     m = order.shape[0]
     pos = np.empty(m, np.int64)
     for p in range(m):
@@ -68,18 +72,20 @@ def _two_opt(order, flip, neighbours, q, tips, l1, l2, on_axis, bad, v_beta, v_a
             x = 2 * i + 1 - flip[i]  # the exit of the piece at a
             for y in neighbours[x]:
                 j = y // 2
+                if single[j]:
+                    y = 2 * j + 1 - flip[j]
                 b = pos[j]
                 if b <= a + 1 or y != 2 * j + 1 - flip[j]:
                     continue  # only the exit of a later piece becomes the next entry by a reversal
                 k = order[a + 1]
                 entry_k = 2 * k + flip[k]
-                old = _move_s(q, tips, l1, l2, on_axis, bad, x, entry_k, v_beta, v_alpha, free, jump)
-                new = _move_s(q, tips, l1, l2, on_axis, bad, x, y, v_beta, v_alpha, free, jump)
+                old = _move_s(q, tips, l1, l2, on_axis, config, bad, x, entry_k, v_beta, v_alpha, free, jump)
+                new = _move_s(q, tips, l1, l2, on_axis, config, bad, x, y, v_beta, v_alpha, free, jump)
                 if b < m - 1:
                     h = order[b + 1]
                     entry_h = 2 * h + flip[h]
-                    old += _move_s(q, tips, l1, l2, on_axis, bad, y, entry_h, v_beta, v_alpha, free, jump)
-                    new += _move_s(q, tips, l1, l2, on_axis, bad, entry_k, entry_h, v_beta, v_alpha, free, jump)
+                    old += _move_s(q, tips, l1, l2, on_axis, config, bad, y, entry_h, v_beta, v_alpha, free, jump)
+                    new += _move_s(q, tips, l1, l2, on_axis, config, bad, entry_k, entry_h, v_beta, v_alpha, free, jump)
                 if new < old - 1e-9:
                     lo, hi = a + 1, b
                     while lo <= hi:
@@ -113,29 +119,33 @@ def shortest_order(ws: Workspace, ends: np.ndarray, on_axis: np.ndarray, jump_mm
         feats = np.c_[feats, r_s * np.cos(q[:, 2]), r_s * np.sin(q[:, 2])]
     else:
         feats = np.c_[feats, q[:, 2] * r_s]
-    k = min(NEIGHBOURS + 1, 2 * m)
-    neighbours = np.ascontiguousarray(cKDTree(feats).query(feats, k=k)[1][:, 1:], dtype=np.int64)
-    order = np.arange(m, dtype=np.int64)
-    flip = np.zeros(m, np.int64)
-    # the motion check of every move 2-opt will try (each end to its neighbours), once: 200 000 a second
-    x = np.repeat(np.arange(2 * m), neighbours.shape[1])
-    y = neighbours.ravel()
-    keys = np.unique(np.minimum(x, y) * (2 * m) + np.maximum(x, y))
-    x, y = keys // (2 * m), keys % (2 * m)
-    tried = (x // 2 != y // 2) & (np.linalg.norm(tips[y] - tips[x], axis=1) <= jump_mm)
-    # a stop's two ends are one configuration: each move between configurations is checked once
+    # a stop's two ends are one configuration: neighbours are distinct configurations (either end of a stop)
     same = np.all(q[0::2] == q[1::2], axis=1)
     config = np.arange(2 * m)
     config[1::2][same] -= 1
-    cx, cy = config[x[tried]], config[y[tried]]
-    pairs, back = np.unique(np.minimum(cx, cy) * (2 * m) + np.maximum(cx, cy), return_inverse=True)
-    fails = ~ws.motions_valid(q[pairs // (2 * m)], q[pairs % (2 * m)])
-    bad = keys[tried][fails[back.ravel()]]
+    reps, index = np.unique(config, return_inverse=True)
+    k = min(NEIGHBOURS + 1, len(reps))
+    near = cKDTree(feats[reps]).query(feats[reps], k=k)[1].reshape(len(reps), k)
+    # each end's own configuration is its nearest; drop it (an exact tie may put it second)
+    own = near == np.arange(len(reps))[:, None]
+    own[~own.any(axis=1), -1] = True
+    near = near[~own].reshape(len(reps), k - 1)
+    neighbours = np.ascontiguousarray(reps[near][index], dtype=np.int64)
+    order = np.arange(m, dtype=np.int64)
+    flip = np.zeros(m, np.int64)
+    # the motion check of every move 2-opt will try (each configuration to its neighbours), once: 200 000
+    # a second; failed checks are kept by configuration (a stop's either end)
+    x = np.repeat(np.arange(2 * m), neighbours.shape[1])
+    x, y = config[x], config[neighbours.ravel()]
+    keys = np.unique(np.minimum(x, y) * (2 * m) + np.maximum(x, y))
+    x, y = keys // (2 * m), keys % (2 * m)
+    tried = (x // 2 != y // 2) & (np.linalg.norm(tips[y] - tips[x], axis=1) <= jump_mm)
+    bad = keys[tried][~ws.motions_valid(q[x[tried]], q[y[tried]])]
     for _ in range(FAILED_CHECK_RUNS):
-        _two_opt(order, flip, neighbours, q, tips, l1, l2, axis, bad, robot.v_beta, robot.v_alpha,
+        _two_opt(order, flip, neighbours, same, q, tips, l1, l2, axis, config, bad, robot.v_beta, robot.v_alpha,
                  robot.free_rotation, float(jump_mm), ROUNDS)
-        x = 2 * order[:-1] + 1 - flip[order[:-1]]  # exits
-        y = 2 * order[1:] + flip[order[1:]]  # the next entries
+        x = config[2 * order[:-1] + 1 - flip[order[:-1]]]  # exits
+        y = config[2 * order[1:] + flip[order[1:]]]  # the next entries
         near = np.linalg.norm(tips[y] - tips[x], axis=1) <= jump_mm
         fails = np.zeros(len(x), bool)
         fails[near] = ~ws.motions_valid(q[x[near]], q[y[near]])
