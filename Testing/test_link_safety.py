@@ -292,8 +292,15 @@ def _crash_controller_mid_plan(plan_file, tmp_path, keep_state: bool):
 def test_a_controller_killed_and_restarted_mid_plan_runs_each_waypoint_once(plan_file, tmp_path):
     report, c1, c2 = _crash_controller_mid_plan(plan_file, tmp_path, keep_state=True)
     assert report.outcome == "done" and report.reconnects >= 1
-    # the robot kept its joints and progress over the restart: every waypoint exactly once, in order
-    assert _robot_reached(c1, c2) == list(range(waypoint_count(plan_file)))
+    # the robot kept its joints and progress over the restart: every waypoint exactly once, in order.
+    # The kill may fall between the state's save and its "reached" line: then the last waypoint the
+    # first controller reached is in its state file only (the one the restart loaded)
+    (loaded,) = c2.events("state_loaded")
+    (last,) = loaded["progress"].values()
+    first = _robot_reached(c1)
+    assert first in (list(range(last + 1)), list(range(last)))
+    assert first[:1] == [0] and last >= 19
+    assert _robot_reached(c2) == list(range(last + 1, waypoint_count(plan_file)))
 
 
 def test_a_robot_that_is_not_where_the_plan_left_it_is_refused(plan_file, tmp_path):

@@ -71,6 +71,8 @@ class Actuators:
             raise VCPPError(f"{self.state_path} is not a controller state of this version")
         self.q = np.asarray(st["q"], float)
         self.progress = {str(k): int(v) for k, v in st.get("progress", {}).items()}
+        # what a restart resumes from: a kill after the save and before the "reached" line loses that line
+        self.log(event="state_loaded", progress=self.progress, q=self.q.tolist())
 
     def _motion_left(self) -> float:
         _, _, _, t0, dur = self.motion  # type: ignore[misc]
