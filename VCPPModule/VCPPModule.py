@@ -318,6 +318,13 @@ class VCPPModuleWidget(ScriptedLoadableModuleWidget, VTKObservationMixin):
                                         f"{rr.message}")
 
 
+def work_folder() -> str:
+    """The module's folder in Slicer's temporary folder (trajectory sets, journals), created when missing."""
+    path = os.path.join(slicer.app.temporaryPath, "VCPP")
+    os.makedirs(path, exist_ok=True)
+    return path
+
+
 def _mm(value) -> str:
     return "-" if value is None else f"{value:.0f}"
 
@@ -410,7 +417,7 @@ class VCPPModuleLogic(ScriptedLoadableModuleLogic):
         from vcpp.trajectory_set import plan_trajectory_set
 
         req = self._request(p)
-        out = os.path.join(slicer.app.temporaryPath, "VCPP", f"set-{time.strftime('%Y%m%d-%H%M%S')}")
+        out = os.path.join(work_folder(), f"set-{time.strftime('%Y%m%d-%H%M%S')}")
         plan_trajectory_set(req, out, p.setTrajectories, p.setBurrHoles, p.setCone,
                             hematoma=self._hematoma(p, segment_id, "all"))
         pset, docs = load_plan_set(os.path.join(out, "plan_set.json"))
@@ -475,7 +482,7 @@ class VCPPModuleLogic(ScriptedLoadableModuleLogic):
 
         if p is None or p.plan is None:
             return None
-        return os.path.join(slicer.app.temporaryPath, "VCPP", f"journal-{mrml.stored_plan(p.plan).plan_id}.jsonl")
+        return os.path.join(work_folder(), f"journal-{mrml.stored_plan(p.plan).plan_id}.jsonl")
 
     def startExecution(self, p, resume: bool = False):
         """Start executing the chosen plan in a background thread; ``resume`` continues its journal."""
@@ -484,7 +491,6 @@ class VCPPModuleLogic(ScriptedLoadableModuleLogic):
 
         doc = mrml.stored_plan(p.plan)  # the plan document in the scene, executed as it is (no temporary file)
         journal = self.journalPath(p)
-        os.makedirs(os.path.dirname(journal), exist_ok=True)
         if os.path.exists(journal) and not resume:
             os.remove(journal)
         return PlanExecution(doc, p.host, p.port, journal=journal, resume=resume, protocol=p.protocol).start()
@@ -577,7 +583,7 @@ class VCPPModuleTest(ScriptedLoadableModuleTest):
         hematoma = res.prepared.workspace.hematoma
         post_grid = aspirate(hematoma, tip_path_ras(doc, len(doc) // 3), 2.0)
         expected_removed_ml = float((hematoma.mask & ~post_grid.mask).sum()) * hematoma.voxel_size ** 3 / 1000
-        post_path = os.path.join(slicer.app.temporaryPath, "VCPP", "selftest_post.seg.nrrd")
+        post_path = os.path.join(work_folder(), "selftest_post.seg.nrrd")
         write_scan(post_path, post_grid, oblique=False)
         post = slicer.util.loadSegmentation(post_path)
         p.postSegmentation = post
