@@ -199,13 +199,23 @@ def beyond_target(ws: Workspace, cover: SuctionGrid, cand: Candidates, target: n
     return np.setdiff1d(cover.covered(np.argwhere(near)), target, assume_unique=True)
 
 
-def sweep_swept(ws: Workspace, cover: SuctionGrid, q: np.ndarray) -> np.ndarray:
-    """The voxels (padded flat) the moves of ``q`` sweep with suction on (the tip inside the margin)."""
-    if len(q) < 2:
-        return np.zeros(0, np.int64)
-    keeps = moves_keep_margin(ws, q[:-1], q[1:])
-    parts = [cover.swept_by(move_tips(ws, q[i], q[i + 1])) for i in np.nonzero(keeps)[0]]
+def moves_swept(ws: Workspace, cover: SuctionGrid, qa: np.ndarray, qb: np.ndarray) -> np.ndarray:
+    """The voxels (padded flat) the moves ``qa[i] -> qb[i]`` sweep with suction on (the tip inside the margin)."""
+    keeps = moves_keep_margin(ws, qa, qb) if len(qa) else np.zeros(0, bool)
+    parts = [cover.swept_by(move_tips(ws, qa[i], qb[i])) for i in np.nonzero(keeps)[0]]
     return np.unique(np.concatenate(parts)) if parts else np.zeros(0, np.int64)
+
+
+def sweep_swept(ws: Workspace, cover: SuctionGrid, q: np.ndarray) -> np.ndarray:
+    """The voxels (padded flat) the moves of the path ``q`` sweep with suction on."""
+    return moves_swept(ws, cover, q[:-1], q[1:])
+
+
+def passes_swept(ws: Workspace, cover: SuctionGrid, passes: np.ndarray) -> np.ndarray:
+    """The voxels the passes (waypoints (2 k, 3), entry and exit of each) sweep with suction on: the passes
+    alone, not the moves between them (the tour orders the passes afresh; counting those moves left
+    up to 13 voxels over the leave share to a slow greedy tail)."""
+    return moves_swept(ws, cover, passes[0::2], passes[1::2])
 
 
 def move_covers(ws: Workspace, cover: SuctionGrid, q: np.ndarray, tips: np.ndarray, jump_mm: float,
@@ -332,7 +342,7 @@ class AspirationPlanner:
         # (cover_tour), then greedy moves from its end for what its moves did not sweep
         passes = sweep_path(ws, cand, cand.aspiration_radius_mm)
         start = cand.start_q if cand.start_q is not None else cand.q[cand.start]
-        q, is_pass, is_step, n_stops = cover_tour(ws, cover, cand, target, sweep_swept(ws, cover, passes), passes,
+        q, is_pass, is_step, n_stops = cover_tour(ws, cover, cand, target, passes_swept(ws, cover, passes), passes,
                                                   start, leave, params.jump_mm)
         n_steps = int(is_step.sum())
         tips = transform_points(ws.robot_to_ras, ws.robot.fk(q))
