@@ -163,7 +163,7 @@ def warm_up() -> None:
 
     _two_opt(np.arange(1), np.zeros(1, np.int64), np.array([[1], [0]]), np.zeros(1, np.bool_), q, np.zeros((2, 3)),
              np.zeros(2), np.zeros(2), np.zeros(2, np.bool_), np.arange(2), np.zeros(0, np.int64), 2.5, 0.15, True,
-             15.0, 1)
+             15.0, 1, np.ones(1, np.bool_), False)
     from ..volume.grid import VoxelGrid, sample_masks_onto
     from .suction import SuctionGrid, swept_exact
 

@@ -5,9 +5,11 @@ run either way). The path starts at the first piece, which stays first; between 
 makes one synchronous move at the velocity limits (the slowest joint sets the pace, the rotation
 wrapped when it is free). 2-opt reverses a stretch of the path (and so the direction of every pass in
 it) wherever that shortens the total time of the moves between pieces; the passes' own time does not
-change. Each piece's end is tried only against the :data:`NEIGHBOURS` configurations nearest in time
-(a stop's two ends are one: counted once, 32 distinct stops instead of 16 twice took the 14 shipped
-cases at 2 and 3 mm margins from 2.08 to 2.07x the sweep bound, the worst 3.18 -> 3.06).
+change. Then kicks (a double bridge: two neighbouring stretches swapped, which no reversal undoes),
+each followed by 2-opt about it and kept when quicker, and a last full 2-opt. Each piece's end is
+tried only against the :data:`NEIGHBOURS` configurations nearest in time (a stop's two ends are one:
+counted once, 32 distinct stops instead of 16 twice took the 14 shipped cases at 2 and 3 mm margins
+from 2.08 to 2.07x the sweep bound, the worst 3.18 -> 3.06).
 
 A move that the motion assembly will send through the retraction path (a tip jump over ``jump_mm``,
 or a motion that fails the motion check) costs that path: sheathe, move, unsheathe. The moves between
@@ -28,6 +30,14 @@ ROUNDS = 60
 #: Runs of 2-opt at most, each costing the moves the last one found failing the motion check as the
 #: retraction path (the moves between neighbours are checked before the first).
 FAILED_CHECK_RUNS = 10
+#: Kicks of the iterated 2-opt (each swaps two neighbouring stretches of at most :data:`KICK_REACH`
+#: pieces, 2-opts about them and keeps the result if quicker). Over the 14 shipped cases at 2 and 3 mm
+#: margins: none 2.02x the bound (geometric mean), 300 1.98, 1000 1.95, 3000 1.94 (planning 18.7, 21.8,
+#: 28.5, 44.1 s for the 28 runs); a full 2-opt after each of 50 kicks 1.95 in 58 s.
+KICKS = 1000
+KICK_REACH = 20
+#: The kicks' seed (the same plan every run).
+SEED = 0
 #: Piece ends each end is tried against (nearest in move time: a longer move never pays).
 NEIGHBOURS = 32
 
@@ -57,10 +67,12 @@ def _move_s(q, tips, l1, l2, on_axis, config, bad, x, y, v_beta, v_alpha, free, 
 
 @njit(cache=True)
 def _two_opt(order, flip, neighbours, single, q, tips, l1, l2, on_axis, config, bad, v_beta, v_alpha, free, jump,
-             rounds):  # pragma: no cover - compiled
+             rounds, active, lazy):  # pragma: no cover - compiled
     """2-opt in place on pieces ``order`` (piece indices, the first fixed) run ``flip``-ped or not; piece
     ``i``'s ends are ``2 i`` and ``2 i + 1`` (entry and exit unflipped); a ``single`` piece (a stop) has
-    one configuration, either end of it stands for the piece."""
+    one configuration, either end of it stands for the piece. ``lazy``: only the pieces marked ``active``
+    are tried, a piece that finds nothing is unmarked and the ends of a reversal are marked (after a
+    kick: 2-opt about the kick)."""
     m = order.shape[0]
     pos = np.empty(m, np.int64)
     for p in range(m):
@@ -69,6 +81,9 @@ def _two_opt(order, flip, neighbours, single, q, tips, l1, l2, on_axis, config, 
         improved = False
         for a in range(m - 1):
             i = order[a]
+            if lazy and not active[i]:
+                continue
+            found = False
             x = 2 * i + 1 - flip[i]  # the exit of the piece at a
             for y in neighbours[x]:
                 j = y // 2
@@ -97,9 +112,56 @@ def _two_opt(order, flip, neighbours, single, q, tips, l1, l2, on_axis, config, 
                         pos[order[lo]] = lo
                         lo += 1
                         hi -= 1
-                    improved = True
+                    improved = found = True
+                    active[order[a + 1]] = active[order[b]] = True
+                    if b < m - 1:
+                        active[order[b + 1]] = True
+            if lazy and not found:
+                active[i] = False
         if not improved:
             break
+
+
+@njit(cache=True)
+def _path_s(order, flip, q, tips, l1, l2, on_axis, config, bad, v_beta, v_alpha, free, jump):  # pragma: no cover
+    """Seconds of the moves between the pieces ``order`` (their own moves not counted)."""
+    total = 0.0
+    for p in range(order.shape[0] - 1):
+        i, k = order[p], order[p + 1]
+        total += _move_s(q, tips, l1, l2, on_axis, config, bad, 2 * i + 1 - flip[i], 2 * k + flip[k], v_beta,
+                         v_alpha, free, jump)
+    return total
+
+
+@njit(cache=True)
+def _kicked_two_opt(order, flip, neighbours, single, q, tips, l1, l2, on_axis, config, bad, v_beta, v_alpha, free,
+                    jump, rounds, kicks, reach, seed):  # pragma: no cover - compiled
+    """Iterated 2-opt in place: ``kicks`` times swap two neighbouring stretches of at most ``reach``
+    pieces each (a double bridge, which 2-opt cannot undo), 2-opt about them, keep the quicker order."""
+    np.random.seed(seed)
+    m = order.shape[0]
+    best = _path_s(order, flip, q, tips, l1, l2, on_axis, config, bad, v_beta, v_alpha, free, jump)
+    if m < 5:
+        return
+    for _ in range(kicks):
+        o, f = order.copy(), flip.copy()
+        a = np.random.randint(1, m - 2)
+        b = min(a + np.random.randint(1, reach + 1), m - 1)
+        c = min(b + np.random.randint(1, reach + 1), m)
+        if b >= c:
+            continue
+        o[a:a + c - b] = order[b:c]
+        o[a + c - b:c] = order[a:b]
+        active = np.zeros(m, np.bool_)
+        for p in (a - 1, a, a + c - b - 1, a + c - b, c - 1):
+            active[o[p]] = True
+        _two_opt(o, f, neighbours, single, q, tips, l1, l2, on_axis, config, bad, v_beta, v_alpha, free, jump,
+                 rounds, active, True)
+        t = _path_s(o, f, q, tips, l1, l2, on_axis, config, bad, v_beta, v_alpha, free, jump)
+        if t < best - 1e-9:
+            best = t
+            order[:] = o
+            flip[:] = f
 
 
 def shortest_order(ws: Workspace, ends: np.ndarray, on_axis: np.ndarray, jump_mm: float) -> tuple[np.ndarray, np.ndarray]:
@@ -143,7 +205,11 @@ def shortest_order(ws: Workspace, ends: np.ndarray, on_axis: np.ndarray, jump_mm
     bad = keys[tried][~ws.motions_valid(q[x[tried]], q[y[tried]])]
     for _ in range(FAILED_CHECK_RUNS):
         _two_opt(order, flip, neighbours, same, q, tips, l1, l2, axis, config, bad, robot.v_beta, robot.v_alpha,
-                 robot.free_rotation, float(jump_mm), ROUNDS)
+                 robot.free_rotation, float(jump_mm), ROUNDS, np.ones(m, np.bool_), False)
+        _kicked_two_opt(order, flip, neighbours, same, q, tips, l1, l2, axis, config, bad, robot.v_beta,
+                        robot.v_alpha, robot.free_rotation, float(jump_mm), ROUNDS, KICKS, KICK_REACH, SEED)
+        _two_opt(order, flip, neighbours, same, q, tips, l1, l2, axis, config, bad, robot.v_beta, robot.v_alpha,
+                 robot.free_rotation, float(jump_mm), ROUNDS, np.ones(m, np.bool_), False)
         x = config[2 * order[:-1] + 1 - flip[order[:-1]]]  # exits
         y = config[2 * order[1:] + flip[order[1:]]]  # the next entries
         near = np.linalg.norm(tips[y] - tips[x], axis=1) <= jump_mm
