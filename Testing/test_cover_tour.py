@@ -9,8 +9,8 @@ from scipy.spatial import cKDTree
 
 from conftest import PHANTOMS, fine_move_tips as _fine, tips_inside_margin as _inside_margin
 from vcpp.plan.document import PlannerParams, PlanRequest
-from vcpp.planning.aspiration import LEAVE_FRACTION, grow_path, prune_waypoints, sweep_swept
-from vcpp.planning.cover_tour import SHIFT_MM, STEP_MM, cover_tour
+from vcpp.planning.aspiration import LEAVE_FRACTION, grow_path, passes_swept, prune_waypoints, sweep_swept
+from vcpp.planning.cover_tour import CORNER_VOXELS, SHIFT_MM, STEP_MM, cover_tour
 from vcpp.planning.two_opt import shortest_order
 from vcpp.planning.pipeline import prepare, warm_up
 from vcpp.planning.planner import candidates
@@ -34,7 +34,7 @@ def case7_tail():
     cover = SuctionGrid(ws.hematoma, RADIUS)
     target = cover.covered(cover.voxels_of(cand.tips_ras))
     passes = sweep_path(ws, cand, RADIUS)
-    swept = sweep_swept(ws, cover, passes)
+    swept = passes_swept(ws, cover, passes)
     leave = int(LEAVE_FRACTION * ws.hematoma.voxels)
     tour, is_pass, is_step, n_stops = cover_tour(ws, cover, cand, target, swept, passes, cand.q[cand.start], leave,
                                                  params.jump_mm)
@@ -65,15 +65,18 @@ def test_the_stops_cover_what_the_passes_left_but_for_the_share_the_plan_may_lea
     expected = (ndimage.distance_transform_edt(~mark, sampling=ws.hematoma.spacing) <= RADIUS) & ws.hematoma.mask
     # what the passes swept, by the independent sampler of their suction-on moves and a k-d tree
     voxels = ws.hematoma.ijk_to_ras_points(np.argwhere(expected))
-    samples = [_fine(ws, a, b) for a, b in zip(passes[:-1], passes[1:]) if _inside_margin(ws, _fine(ws, a, b))]
+    samples = [_fine(ws, a, b) for a, b in zip(passes[0::2], passes[1::2]) if _inside_margin(ws, _fine(ws, a, b))]
     by_passes = cKDTree(np.vstack(samples)).query(voxels)[0] <= RADIUS
     left = ~by_passes
     assert left.sum() > 0.15 * len(voxels)  # the rim: what the passes leave is worth a tail of its own
-    # the stops are reachable voxel centres or within SHIFT_MM of one, inside the margin (nearest voxels)
+    # the stops are reachable voxel centres or off one, inside the margin (nearest voxels): by SHIFT_MM in
+    # one or two joints (the tip moves at most the sum: l1 and l2 by their length, the rotation by its arc)
+    # or by CORNER_VOXELS toward a voxel's corner (at most its diagonal), beyond SHIFT_MM for some
     tips = transform_points(ws.robot_to_ras, ws.robot.fk(tour))
     assert at_stop.sum() == n_stops and n_steps == len(tour) - 1 - n_stops - pass_end[1:].sum()
     off = cKDTree(cand.tips_ras).query(tips[at_stop])[0]
-    assert off.max() <= SHIFT_MM + 1e-9 and (off > 1e-6).any() and (off < 1e-6).any()
+    farthest = max(2 * SHIFT_MM, np.sqrt(3) * CORNER_VOXELS * ws.hematoma.voxel_size)
+    assert off.max() <= farthest + 1e-9 and (off > SHIFT_MM + 1e-6).any() and (off < 1e-6).any()
     assert all(_inside_margin(ws, t[None]) for t in tips[at_stop]) and ws.valid(tour[at_stop]).all()
     # and their balls hold all of what the passes left but for the plan's share
     by_stops = cKDTree(tips[at_stop]).query(voxels[left])[0] <= RADIUS + 1e-9
@@ -91,11 +94,12 @@ def test_every_stop_sweeps_its_ball_with_suction_on_and_a_step_is_a_quarter_mill
             continue
         if at_stop[i]:  # a stop: a move in or out of it keeps the margin (suction on there)
             assert inside[i - 1] or (i < len(inside) and inside[i]), f"stop {i} is swept with suction off only"
-        else:  # a suction step: a quarter millimetre in one tube's length from the stop before it
+        else:  # a suction step from the stop before it: a quarter millimetre in a tube's length or of arc
             assert at_stop[i - 1] and inside[i - 1]
             d1, d2 = (np.abs(x - y) for x, y in zip(robot.lengths(tour[i]), robot.lengths(tour[i - 1])))
-            assert sorted([float(d1), float(d2)]) == pytest.approx([0.0, STEP_MM], abs=1e-9)
-            assert tour[i, 2] == tour[i - 1, 2]
+            arc = robot.tip_offset(tour[i - 1][None])[0] * abs(tour[i, 2] - tour[i - 1, 2])
+            assert all(min(abs(d), abs(d - STEP_MM)) < 1e-9 for d in (d1, d2)) and arc <= STEP_MM + 1e-9
+            assert max(d1, d2, arc) > 0.9 * STEP_MM
     assert n_steps > 0 and robot.within_limits(tour).all() and ws.valid(tour).all()
 
 

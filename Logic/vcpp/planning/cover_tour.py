@@ -45,27 +45,54 @@ from .workspace import Workspace
 #: The suction step at a stop that is reached and left with suction off (mm of ``l1`` or ``l2``).
 STEP_MM = 0.25
 #: How far a stop may sit off a reachable voxel centre on the rim (mm of ``l1``, of ``l2``, or of arc in
-#: the rotation), where it is still inside the margin by the rule every move is held to (its cube's
-#: corners in margin voxels: up to 0.375 voxel past a centre). Over the 14 shipped cases at 2 and 3 mm
-#: margins the time over the bound went 2.43 -> 2.09 (geometric mean), the worst 3.51 -> 3.18, with
-#: 0.2 mm no change (the ball's lattice counts do not move), 0.3 mm 2.14.
+#: the rotation, in one of them or two at once), where it is still inside the margin by the rule every
+#: move is held to (its cube's corners in margin voxels: up to 0.375 voxel past a centre). Over the 14
+#: shipped cases at 2 and 3 mm margins, one joint at a time, the time over the bound went 2.43 -> 2.09
+#: (geometric mean), the worst 3.51 -> 3.18, with 0.2 mm no change (the ball's lattice counts do not
+#: move), 0.3 mm 2.14; two at once as well (and the kicked 2-opt) 1.95 -> 1.86, the worst 2.95 -> 2.61.
 SHIFT_MM = 0.35
+#: How far (voxels, along each image axis) a stop may sit off a rim voxel's centre toward a neighbour
+#: outside the reachable set: the cube rule's limit (0.375 voxel) but a hair. With the joint shifts,
+#: 1.86 -> 1.80, the worst 2.61 -> 2.54 (the deepest rim lies toward a voxel's edges and corners).
+CORNER_VOXELS = 0.37
+
+
+def _joint_shifts(ws: Workspace, q: np.ndarray, radial: np.ndarray) -> np.ndarray:
+    """Configurations :data:`SHIFT_MM` off ``q`` in ``l1``, ``l2`` or the rotation (arc at the tip offset
+    ``radial``), one of them or two at once."""
+    robot = ws.robot
+    l1, l2 = robot.lengths(q)
+    arc = SHIFT_MM / np.maximum(radial, SHIFT_MM)  # rad: SHIFT_MM of arc, at most a radian
+    steps = [d for d in np.ndindex(3, 3, 3) if 1 <= sum(x != 1 for x in d) <= 2]  # 6 single, 12 paired
+    return np.vstack([robot.config(l1 + (d1 - 1) * SHIFT_MM, l2 + (d2 - 1) * SHIFT_MM, q[:, 2] + (da - 1) * arc)
+                      for d1, d2, da in steps])
+
+
+def _corner_shifts(ws: Workspace, voxel: np.ndarray, q: np.ndarray, mark: np.ndarray) -> np.ndarray:
+    """Configurations with the tip :data:`CORNER_VOXELS` off each rim voxel's centre (``voxel``, image
+    indices; ``q`` its configuration) toward each of its 26 neighbours outside the reachable ``mark``."""
+    e = np.array([d for d in np.ndindex(3, 3, 3) if d != (1, 1, 1)]) - 1
+    nb = voxel[:, None, :] + e[None]
+    inside = np.all((nb >= 0) & (nb < np.array(mark.shape)), axis=2)
+    out = ~inside
+    out[inside] = ~mark[tuple(nb[inside].T)]
+    who, k = np.nonzero(out)
+    ras = ws.hematoma.ijk_to_ras_points((voxel[who] + CORNER_VOXELS * e[k]).astype(float))
+    shifted, ok = ws.robot.ik(transform_points(np.linalg.inv(ws.robot_to_ras), ras), alpha_ref=q[who, 2])
+    return shifted[ok]
 
 
 def stop_candidates(ws: Workspace, cand: Candidates) -> np.ndarray:
     """Where a stop may be (configurations (n, 3)): every reachable voxel centre, and for those on the rim
-    of the reachable set (a face neighbour not reachable) the six configurations :data:`SHIFT_MM` off in
-    ``l1``, ``l2`` or the rotation that stay inside the margin by the cube rule and valid: a stop there
+    of the reachable set (a face neighbour not reachable) configurations off it that stay inside the
+    margin by the cube rule and valid (:func:`_joint_shifts`, :func:`_corner_shifts`): a stop there
     reaches deeper into the clot beyond the rim, where a ball at the centre only grazes it."""
     robot = ws.robot
     mark = np.zeros(ws.hematoma.shape, bool)
     mark[tuple(cand.voxel.T)] = True
     rim = np.nonzero((mark & ~ndimage.binary_erosion(mark, border_value=0))[tuple(cand.voxel.T)])[0]
-    l1, l2 = robot.lengths(cand.q[rim])
-    arc = SHIFT_MM / np.maximum(cand.radial[rim], SHIFT_MM)  # rad: SHIFT_MM of arc, at most a radian
-    shifted = np.vstack([robot.config(l1 + d1, l2 + d2, cand.q[rim, 2] + da * arc)
-                         for d1, d2, da in ((SHIFT_MM, 0, 0), (-SHIFT_MM, 0, 0), (0, SHIFT_MM, 0), (0, -SHIFT_MM, 0),
-                                            (0, 0, 1), (0, 0, -1))])
+    shifted = np.vstack([_joint_shifts(ws, cand.q[rim], cand.radial[rim]),
+                         _corner_shifts(ws, cand.voxel[rim], cand.q[rim], mark)])
     shifted = shifted[robot.within_limits(shifted)]
     shifted = shifted[tips_keep_margin(ws, shifted)]
     return np.vstack([cand.q, shifted[ws.valid(shifted)]])
@@ -123,7 +150,8 @@ def sector_order(ws: Workspace, q: np.ndarray, alpha0: float, radius_mm: float) 
 def suction_steps(ws: Workspace, q: np.ndarray, is_pass: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """``q`` (the first the configuration the path starts from) with a suction step after every waypoint
     whose moves in and out both leave the margin: a move of :data:`STEP_MM` in ``l2`` inwards, or in
-    ``l1``, that keeps the margin and passes the motion check. ``is_pass`` (per move) marks the passes
+    ``l1``, or of arc, or in two or three of them (a stop shifted to a voxel's corner may have no other
+    way in), that keeps the margin and passes the motion check. ``is_pass`` (per move) marks the passes
     (a step never splits one: a pass keeps the margin). Returns the path, its ``is_pass`` and per
     waypoint whether it is a step."""
     robot = ws.robot
@@ -136,11 +164,15 @@ def suction_steps(ws: Workspace, q: np.ndarray, is_pass: np.ndarray) -> tuple[np
     l1, l2 = robot.lengths(q[need])
     found = np.zeros(len(need), bool)
     steps = np.zeros((len(need), 3))
-    for d1, d2 in ((0.0, -STEP_MM), (-STEP_MM, 0.0), (STEP_MM, 0.0), (0.0, STEP_MM)):
+    arc = STEP_MM / np.maximum(robot.tip_offset(q[need]), STEP_MM)  # rad: STEP_MM of arc, at most a radian
+    first = [(0, -1, 0), (-1, 0, 0), (1, 0, 0), (0, 1, 0), (0, 0, 1), (0, 0, -1)]
+    dirs = first + [d for d in np.ndindex(3, 3, 3) if d != (1, 1, 1) and tuple(np.subtract(d, 1)) not in first]
+    for k, d in enumerate(dirs):
+        d1, d2, da = (np.subtract(d, 1) if k >= len(first) else d)
         todo = np.nonzero(~found)[0]
         if not len(todo):
             break
-        trial = robot.config(l1[todo] + d1, l2[todo] + d2, q[need[todo], 2])
+        trial = robot.config(l1[todo] + d1 * STEP_MM, l2[todo] + d2 * STEP_MM, q[need[todo], 2] + da * arc[todo])
         ok = robot.within_limits(trial)
         ok[ok] = moves_keep_margin(ws, q[need[todo[ok]]], trial[ok])
         ok[ok] = ws.motions_valid(q[need[todo[ok]]], trial[ok])
