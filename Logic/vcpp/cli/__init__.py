@@ -46,8 +46,6 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     """Run one command; returns its exit code (see ``vcpp --help``)."""
-    parser = build_parser()
-    args = parser.parse_args(argv)
     interrupted = []
     previous = signal.getsignal(signal.SIGINT)
 
@@ -59,6 +57,8 @@ def main(argv: list[str] | None = None) -> int:
     if previous is signal.default_int_handler:
         signal.signal(signal.SIGINT, on_sigint)
     try:
+        # building the parser is inside: a Ctrl-C there (a tenth of a second in) is an interruption too
+        args = build_parser().parse_args(argv)
         return int(args.func(args) or 0)
     except KeyboardInterrupt:
         print("vcpp: interrupted", file=sys.stderr)
