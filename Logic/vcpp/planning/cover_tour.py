@@ -55,6 +55,8 @@ SHIFT_MM = 0.35
 #: outside the reachable set: the cube rule's limit (0.375 voxel) but a hair. With the joint shifts,
 #: 1.86 -> 1.80, the worst 2.61 -> 2.54 (the deepest rim lies toward a voxel's edges and corners).
 CORNER_VOXELS = 0.37
+#: Stop candidates whose balls are found at once (the search's scratch: about 1 kB each at 2 mm).
+COUNT_CHUNK = 20000
 
 
 def _joint_shifts(ws: Workspace, q: np.ndarray, radial: np.ndarray) -> np.ndarray:
@@ -113,9 +115,20 @@ def cover_stops(ws: Workspace, cover: SuctionGrid, q: np.ndarray, need: np.ndarr
     reach = cover.radius + 1e-9
     q_index = np.nonzero(cKDTree(left_ras).query(tips, distance_upper_bound=reach)[0] <= reach)[0]
     tips = tips[q_index]
-    starts, vox = cover.swept_each(tips, np.arange(len(tips)), len(tips))
-    counts = np.add.reduceat(want[vox].astype(np.int64), starts[:-1]) if len(vox) else np.zeros(len(tips), np.int64)
-    counts[starts[:-1] == starts[1:]] = 0
+    # each ball's voxels and count, a chunk of balls at a time, the voxels kept in 32 bits where the grid
+    # allows (all at once in 64 bits: a 200 MB peak on a 150 ml clot)
+    small = np.int32 if cover.size < 2 ** 31 else np.int64
+    parts, sizes, counts = [], [], []
+    for lo in range(0, len(tips), COUNT_CHUNK):
+        chunk = tips[lo:lo + COUNT_CHUNK]
+        at, flat = cover.swept_each(chunk, np.arange(len(chunk)), len(chunk))
+        per = np.diff(at)
+        counts.append(np.bincount(np.repeat(np.arange(len(chunk)), per)[want[flat]], minlength=len(chunk)))
+        parts.append(flat.astype(small))
+        sizes.append(per)
+    vox = np.concatenate(parts) if parts else np.zeros(0, small)
+    starts = np.concatenate([[0], np.cumsum(np.concatenate(sizes))]) if sizes else np.zeros(1, np.int64)
+    counts = np.concatenate(counts) if counts else np.zeros(0, np.int64)
     heap = [(-int(c), i) for i, c in enumerate(counts) if c > 0]
     heapq.heapify(heap)
     left = int(np.count_nonzero(want))
