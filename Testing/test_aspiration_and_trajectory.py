@@ -174,28 +174,6 @@ def test_joining_drops_a_waypoint_on_the_way_and_keeps_a_detour_that_sweeps_alon
         pytest.fail("no detour found")
 
 
-def test_joining_drops_a_waypoint_between_two_suction_off_moves(case7_grown):
-    """A waypoint reached and left by moves that leave the margin (suction off: they sweep nothing)
-    goes when the direct move past it passes the motion check, though that move leaves the margin too."""
-    from vcpp.planning.aspiration import prune_waypoints
-
-    ws, cover, cand, target, q, relocations = case7_grown
-    rng = np.random.default_rng(3)
-    for _ in range(2000):
-        a, b = cand.q[rng.choice(len(cand), 2, replace=False)]
-        mid = ws.robot.interpolate(a, b, np.array([0.5]))[0]
-        if np.linalg.norm(ws.robot.fk(a) - ws.robot.fk(b)) > 15.0:
-            continue
-        # both halves leave the margin by the independent sampler, and the whole move is allowed
-        if any(_inside_margin(ws, move_tips(ws, x, y)) for x, y in ((a, mid), (mid, b))):
-            continue
-        if ws.motions_valid(np.array([a, mid, a]), np.array([mid, b, b])).all():
-            assert len(prune_waypoints(ws, cover, np.array([a, mid, b]), target, 15.0)) == 2
-            break
-    else:
-        pytest.fail("no move leaving the margin found")
-
-
 def test_swept_share_per_waypoint_is_what_the_path_cut_there_sweeps(case7_plans):
     from vcpp.planning.metrics import sweep_split
 

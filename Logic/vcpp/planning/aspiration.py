@@ -25,8 +25,8 @@ whole path, so the tip need not stop at every voxel centre, and a move sweeps as
   the most clot per second of the move to it. The plan ends when at most ``LEAVE_FRACTION`` (0.5 %)
   of the hematoma's voxels of the target are left: the last ones would each need a stop of their own.
 * **Joining.** Every waypoint but a pass's ends whose two neighbours can be joined by one direct
-  move (within the jump limit, passing the motion check; with suction off where it leaves the margin)
-  without losing a swept target voxel is dropped.
+  move (inside the margin, within the jump limit, passing the motion check) without losing a swept
+  target voxel is dropped.
 
 Before the stops and the one order (a greedy path alone after axis-parallel passes, in their
 boustrophedon order) the plans took 3.1-10.9x the sweep bound on the shipped cases at 2 and 3 mm
@@ -241,18 +241,17 @@ def move_covers(ws: Workspace, cover: SuctionGrid, q: np.ndarray, tips: np.ndarr
 def first_joins(ws: Workspace, cover: SuctionGrid, q: np.ndarray, tips: np.ndarray, jump_mm: float,
                 fixed: np.ndarray | None = None) -> dict:
     """For every waypoint ``k`` (not ``fixed``) the direct move ``k-1 -> k+1``, checked in one batch as
-    :func:`prune_indices` checks a join: ``{(k-1, k+1): swept voxels}`` (padded flat; none where it leaves
-    the margin) where it jumps at most ``jump_mm`` and passes the motion check, ``None`` where not."""
+    :func:`prune_indices` checks a join: ``{(k-1, k+1): swept voxels}`` (padded flat) where it keeps the
+    margin, jumps at most ``jump_mm`` and passes the motion check, ``None`` where not."""
     k = np.arange(1, len(q) - 1)
     if fixed is not None:
         k = k[~np.asarray(fixed, bool)[k]]
     a, b = k - 1, k + 1
     ok = np.linalg.norm(tips[b] - tips[a], axis=1) <= jump_mm
+    ok[ok] = moves_keep_margin(ws, q[a[ok]], q[b[ok]])
     ok[ok] = ws.motions_valid(q[a[ok]], q[b[ok]])
-    out: dict = {(int(x), int(y)): (np.zeros(0, np.int64) if good else None) for x, y, good in zip(a, b, ok)}
-    keeps = ok.copy()
-    keeps[ok] = moves_keep_margin(ws, q[a[ok]], q[b[ok]])  # the others run with suction off: sweep nothing
-    idx = np.nonzero(keeps)[0]
+    out: dict = {(int(x), int(y)): None for x, y in zip(a, b)}
+    idx = np.nonzero(ok)[0]
     if len(idx):
         _, counts, _, _, samples = sample_moves(ws, cover, q[a[idx]], q[b[idx]], SAMPLE_MM)  # move_tips' samples
         starts, vox = cover.swept_each(samples, np.repeat(np.arange(len(idx)), counts), len(idx))
@@ -272,9 +271,8 @@ def prune_indices(ws: Workspace, cover: SuctionGrid, q: np.ndarray, target: np.n
     """Drop every waypoint whose neighbours can be joined directly without losing a target voxel.
 
     A waypoint ``k`` (not marked ``fixed``) goes when the move ``k-1 -> k+1`` jumps at most ``jump_mm``,
-    passes the motion check, and sweeps every target voxel that only the two moves through ``k`` swept
-    (with the tip inside the margin; a join that leaves the margin runs with suction off and sweeps
-    nothing, so it may replace only moves that sweep nothing of their own). Counts of how many
+    keeps the tip in the margin-shrunk volume, passes the motion check, and sweeps every target voxel
+    that only the two moves through ``k`` swept (with the tip inside the margin). Counts of how many
     moves sweep each voxel make each test local. ``direct`` (per move): moves that run directly whatever their length.
     Returns the indices of the waypoints kept."""
     n = len(q)
@@ -301,16 +299,15 @@ def prune_indices(ws: Workspace, cover: SuctionGrid, q: np.ndarray, target: np.n
                 continue
             old1, old2 = cover_of[(a, k)], cover_of[(k, b)]
             if (a, b) in joins:
-                new = joins[(a, b)]  # None: the join jumps too far or fails the motion check
+                new = joins[(a, b)]  # None: the join leaves the margin, jumps too far or fails the motion check
                 ok = new is not None
             else:
                 ok = np.linalg.norm(tips[b] - tips[a]) <= jump_mm
                 if ok:
-                    ok = bool(ws.motions_valid(q[a][None], q[b][None])[0])
-                new = None
+                    ok, path = move_inside(ws, cover, q[a], q[b])
                 if ok:
-                    inside, path = move_inside(ws, cover, q[a], q[b])
-                    new = cover.swept_by(path) if inside else np.zeros(0, np.int64)  # suction off: nothing
+                    ok = bool(ws.motions_valid(q[a][None], q[b][None])[0])
+                new = cover.swept_by(path) if ok else None
             if ok:
                 both = np.union1d(old1, old2)
                 only_here = both[(counts[both] - np.isin(both, old1) - np.isin(both, old2) <= 0) & is_target[both]]
