@@ -14,10 +14,10 @@ whole path, so the tip need not stop at every voxel centre, and a move sweeps as
   of the target at the highest rate any move here has.
 * **Stops for the rest** (:mod:`.cover_tour`): what the passes leave lies along the rim of the
   reachable volume; a set cover of it by suction balls at reachable voxel centres (on the rim also
-  up to 0.35 mm off them, still inside the margin), with a suction step where a stop is reached and
+  off them toward the rim, still inside the margin), with a suction step where a stop is reached and
   left outside the margin.
 * **One order** (:mod:`.two_opt`): the passes (each run either way) and the stops together, by
-  2-opt on the move time at the velocity limits from the plan's start.
+  2-opt with kicks on the move time at the velocity limits from the plan's start.
 * **Greedy moves for what is still left** (usually none or a few; the moves into suction steps and
   joins can leave a voxel): from the tour's end, each step the direct move to a reachable voxel
   centre within ``jump_mm`` that keeps the tip inside the margin and sweeps the most still-unswept
@@ -30,7 +30,8 @@ whole path, so the tip need not stop at every voxel centre, and a move sweeps as
 
 Before the stops and the one order (a greedy path alone after axis-parallel passes, in their
 boustrophedon order) the plans took 3.1-10.9x the sweep bound on the shipped cases at 2 and 3 mm
-suction; now 1.5-3.4x, the in-margin sweep within 0.21 points of VCPP's or above it (docs/notes.md).
+suction; now 1.3-2.9x, the in-margin sweep within 0.14 points of VCPP's or above it; at the 2 and 3 mm
+margins with 2 mm suction 1.42-2.48x (docs/notes.md).
 
 The motion assembly is the shared one (:mod:`.planner`): the passes run directly, other moves
 within the jump limit that pass the motion check too, the rest go through sheathed vias.

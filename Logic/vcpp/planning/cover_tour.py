@@ -7,24 +7,27 @@ near one particular rim voxel reaches. Growing a path into it move by move (the 
 (16 full turns on case7 at a 3 mm suction radius). The tail is planned as a whole instead:
 
 * **Stops**: a greedy set cover of what is left by suction balls at reachable voxel centres and, on the
-  rim of the reachable set, at configurations :data:`SHIFT_MM` off them that are still inside the margin
-  by the rule every move is held to: each stop the one whose ball holds the most still-unswept target
+  rim of the reachable set, at configurations off them (:data:`SHIFT_MM` in one or two joints, or
+  :data:`CORNER_VOXELS` toward a voxel's edges and corners) that are still inside the margin by the
+  rule every move is held to: each stop the one whose ball holds the most still-unswept target
   voxels, until at most ``leave`` are left. A stop that sweeps one voxel counts too: the tour reaches
   it in a second or two, the greedy path did not. The shifted stops are what the deepest of the rim
   needs: a voxel the suction radius beyond the outermost reachable centre is in a centre's ball only
   from its own nearest one.
 * **Order**: around the axis in one turning direction, a sector at a time (an arc of the suction
-  radius at the stops' median distance from the axis), up and down the axis in turn; then 2-opt on
-  the move time (:mod:`.two_opt`).
+  radius at the stops' median distance from the axis), up and down the axis in turn; then 2-opt with
+  kicks on the move time (:mod:`.two_opt`).
 * **Suction steps**: a stop whose moves in and out both leave the margin runs them with suction off
-  and would sweep nothing; it gets a step of :data:`STEP_MM` inside the margin with suction on. The
+  and would sweep nothing; it gets a step of :data:`STEP_MM` (in a tube's length, of arc, or in two
+  or three of them) inside the margin with suction on. The
   swept coverage counts a voxel once it lies within the suction radius of a suction-on tip sample
   (the metric's rule for every move), so the step sweeps the stop's ball as a pass would.
 
 Measured against the greedy path alone after the same passes (the 14 shipped cases at 2 and 3 mm
 suction, docs/notes.md): the time over the sweep bound 3.1-10.9 -> 2.5-7.5 with the stops in sector
 order and 2-opt, 2.1-6.3 with the passes in the same order, faster on every one of the 28 runs for
-the same in-margin swept coverage or more (within 0.2 points).
+the same in-margin swept coverage or more (within 0.2 points). Since then (helices, shifted stops,
+kicks) 1.3-2.9 on those runs.
 """
 
 from __future__ import annotations
