@@ -175,8 +175,8 @@ class PlanExecution(BRPSession, StreamSession):
         if s is None or len(s) < 2 or s[1:].all():
             return ""
         off = np.nonzero(~s[1:])[0] + 1
-        planned = (f"{len(off)} of {len(s) - 1} moves are planned with suction off (relocations that leave the margin, "
-                   f"sheathed vias; the first into waypoint {off[0]})")
+        planned = (f"{len(off)} of {len(s) - 1} moves are planned with suction off (moves whose tip leaves the margin: "
+                   f"between rim stops, relocations, sheathed vias; the first into waypoint {off[0]})")
         if carried:
             return f"{planned}: the link switches the suction for them (the controller announced {SUCTION_CAPABILITY})"
         return (f"{planned}: this robot link does not carry the suction flag, so they run as they are; switch the "
