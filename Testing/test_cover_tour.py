@@ -135,26 +135,33 @@ def test_the_tour_is_two_opt_optimal_in_move_time_and_no_slower_than_its_sector_
 
 
 def test_the_kicks_never_lose_time_and_keep_every_stop_once(case7_tail, monkeypatch):
-    """The kicked 2-opt keeps an order only when it is quicker: over the case's stops, started from a
-    shuffled order, it is never slower than 2-opt alone (the same moves, timed by the robot)."""
+    """The kicked 2-opt keeps an order only when it is quicker: over subsets of the case's stops, each
+    started from a shuffled order, it is never slower than 2-opt alone (the same moves, timed by the
+    robot), and quicker on some."""
     import vcpp.planning.two_opt as two_opt
 
     prep, params, cand, cover, target, passes, swept, leave, (tour, is_pass, pass_end, at_stop), n_stops, n_steps = case7_tail
     ws = prep.workspace
     rng = np.random.default_rng(11)
-    q = tour[np.r_[0, rng.permutation(np.nonzero(at_stop)[0])]]
-    ends = np.stack([q, q], axis=1)
-    none = np.zeros((len(q), 2), bool)
+    stops = np.nonzero(at_stop)[0]
+    gains = []
+    for size in (20, 40, 80, 160, len(stops)):
+        q = tour[np.r_[0, rng.permutation(stops)[:size]]]
+        ends = np.stack([q, q], axis=1)
+        none = np.zeros((len(q), 2), bool)
 
-    def total(order):
-        p = q[order]
-        return float(ws.robot.move_time(p[:-1], p[1:]).sum())
+        def total(order):
+            p = q[order]
+            return float(ws.robot.move_time(p[:-1], p[1:]).sum())
 
-    kicked, _ = shortest_order(ws, ends, none, np.inf)
-    monkeypatch.setattr(two_opt, "KICKS", 0)
-    plain, _ = shortest_order(ws, ends, none, np.inf)
-    assert sorted(kicked) == sorted(plain) == list(range(len(q))) and kicked[0] == 0
-    assert total(kicked) <= total(plain) + 1e-9
+        monkeypatch.setattr(two_opt, "KICKS", 1000)
+        kicked, _ = shortest_order(ws, ends, none, np.inf)
+        monkeypatch.setattr(two_opt, "KICKS", 0)
+        plain, _ = shortest_order(ws, ends, none, np.inf)
+        assert sorted(kicked) == sorted(plain) == list(range(len(q))) and kicked[0] == 0
+        assert total(kicked) <= total(plain) + 1e-9
+        gains.append(total(plain) - total(kicked))
+    assert max(gains) > 0
 
 
 def test_the_joint_order_takes_less_time_than_the_passes_and_a_greedy_path_and_sweeps_as_much(case7_tail):

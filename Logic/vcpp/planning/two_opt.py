@@ -32,8 +32,10 @@ ROUNDS = 60
 FAILED_CHECK_RUNS = 10
 #: Kicks of the iterated 2-opt (each swaps two neighbouring stretches of at most :data:`KICK_REACH`
 #: pieces, 2-opts about them and keeps the result if quicker). Over the 14 shipped cases at 2 and 3 mm
-#: margins: none 2.02x the bound (geometric mean), 300 1.98, 1000 1.95, 3000 1.94 (planning 18.7, 21.8,
-#: 28.5, 44.1 s for the 28 runs); a full 2-opt after each of 50 kicks 1.95 in 58 s.
+#: margins, when they came: none 2.02x the bound (geometric mean), 300 1.98, 1000 1.95, 3000 1.94
+#: (planning 18.7, 21.8, 28.5, 44.1 s for the 28 runs); a full 2-opt after each of 50 kicks 1.95 in
+#: 58 s. With the rim stops of today and each kick costed by its own moves: 1000 1.796 in 23.7 s, 2000
+#: 1.786 in 28.5 s, 5000 1.775 in 41.6 s.
 KICKS = 1000
 KICK_REACH = 20
 #: The kicks' seed (the same plan every run).
@@ -77,6 +79,7 @@ def _two_opt(order, flip, neighbours, single, q, tips, l1, l2, on_axis, config, 
     pos = np.empty(m, np.int64)
     for p in range(m):
         pos[order[p]] = p
+    saved = 0.0
     for _ in range(rounds):
         improved = False
         for a in range(m - 1):
@@ -102,6 +105,7 @@ def _two_opt(order, flip, neighbours, single, q, tips, l1, l2, on_axis, config, 
                     old += _move_s(q, tips, l1, l2, on_axis, config, bad, y, entry_h, v_beta, v_alpha, free, jump)
                     new += _move_s(q, tips, l1, l2, on_axis, config, bad, entry_k, entry_h, v_beta, v_alpha, free, jump)
                 if new < old - 1e-9:
+                    saved += old - new
                     lo, hi = a + 1, b
                     while lo <= hi:
                         if lo < hi:
@@ -120,46 +124,51 @@ def _two_opt(order, flip, neighbours, single, q, tips, l1, l2, on_axis, config, 
                 active[i] = False
         if not improved:
             break
+    return saved
 
 
 @njit(cache=True)
-def _path_s(order, flip, q, tips, l1, l2, on_axis, config, bad, v_beta, v_alpha, free, jump):  # pragma: no cover
-    """Seconds of the moves between the pieces ``order`` (their own moves not counted)."""
-    total = 0.0
-    for p in range(order.shape[0] - 1):
-        i, k = order[p], order[p + 1]
-        total += _move_s(q, tips, l1, l2, on_axis, config, bad, 2 * i + 1 - flip[i], 2 * k + flip[k], v_beta,
-                         v_alpha, free, jump)
-    return total
+def _link_s(i, k, flip, q, tips, l1, l2, on_axis, config, bad, v_beta, v_alpha, free, jump):  # pragma: no cover
+    """Seconds of the move from piece ``i``'s exit to piece ``k``'s entry as they are flipped."""
+    return _move_s(q, tips, l1, l2, on_axis, config, bad, 2 * i + 1 - flip[i], 2 * k + flip[k], v_beta, v_alpha,
+                   free, jump)
 
 
 @njit(cache=True)
 def _kicked_two_opt(order, flip, neighbours, single, q, tips, l1, l2, on_axis, config, bad, v_beta, v_alpha, free,
                     jump, rounds, kicks, reach, seed):  # pragma: no cover - compiled
     """Iterated 2-opt in place: ``kicks`` times swap two neighbouring stretches of at most ``reach``
-    pieces each (a double bridge, which 2-opt cannot undo), 2-opt about them, keep the quicker order."""
+    pieces each (a double bridge, which 2-opt cannot undo), 2-opt about them, keep the quicker order.
+    A kick's cost is its three new moves less the three it replaced, less what the 2-opt saved after it."""
     np.random.seed(seed)
     m = order.shape[0]
-    best = _path_s(order, flip, q, tips, l1, l2, on_axis, config, bad, v_beta, v_alpha, free, jump)
     if m < 5:
         return
+    active = np.zeros(m, np.bool_)
+    o, f = order.copy(), flip.copy()
     for _ in range(kicks):
-        o, f = order.copy(), flip.copy()
         a = np.random.randint(1, m - 2)
         b = min(a + np.random.randint(1, reach + 1), m - 1)
         c = min(b + np.random.randint(1, reach + 1), m)
         if b >= c:
             continue
+        x, a0, a1, b0, b1 = order[a - 1], order[a], order[b - 1], order[b], order[c - 1]
+        args = (flip, q, tips, l1, l2, on_axis, config, bad, v_beta, v_alpha, free, jump)
+        before = _link_s(x, a0, *args) + _link_s(a1, b0, *args)
+        after = _link_s(x, b0, *args) + _link_s(b1, a0, *args)
+        if c < m:
+            before += _link_s(b1, order[c], *args)
+            after += _link_s(a1, order[c], *args)
+        o[:] = order
+        f[:] = flip
         o[a:a + c - b] = order[b:c]
         o[a + c - b:c] = order[a:b]
-        active = np.zeros(m, np.bool_)
+        active[:] = False
         for p in (a - 1, a, a + c - b - 1, a + c - b, c - 1):
             active[o[p]] = True
-        _two_opt(o, f, neighbours, single, q, tips, l1, l2, on_axis, config, bad, v_beta, v_alpha, free, jump,
-                 rounds, active, True)
-        t = _path_s(o, f, q, tips, l1, l2, on_axis, config, bad, v_beta, v_alpha, free, jump)
-        if t < best - 1e-9:
-            best = t
+        saved = _two_opt(o, f, neighbours, single, q, tips, l1, l2, on_axis, config, bad, v_beta, v_alpha, free,
+                         jump, rounds, active, True)
+        if after - before - saved < -1e-9:
             order[:] = o
             flip[:] = f
 
