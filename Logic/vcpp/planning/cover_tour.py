@@ -45,7 +45,7 @@ from .suction import SuctionGrid
 from .two_opt import shortest_order
 from .workspace import Workspace
 
-#: The suction step at a stop that is reached and left with suction off (mm of ``l1`` or ``l2``).
+#: The suction step at a stop that is reached and left with suction off (mm of ``l1``, ``l2`` or arc).
 STEP_MM = 0.25
 #: How far a stop may sit off a reachable voxel centre on the rim (mm of ``l1``, of ``l2``, or of arc in
 #: the rotation, in one of them or two at once), where it is still inside the margin by the rule every
@@ -62,21 +62,28 @@ CORNER_VOXELS = 0.37
 COUNT_CHUNK = 20000
 
 
+def _offsets(most: int) -> np.ndarray:
+    """The unit offsets (n, 3) in {-1, 0, 1} with 1 to ``most`` of them not 0 (of a voxel, or of ``l1``,
+    ``l2`` and the rotation): with 3, toward the 26 faces, edges and corners of a cube about a point."""
+    e = np.array(list(np.ndindex(3, 3, 3))) - 1
+    nonzero = np.count_nonzero(e, axis=1)
+    return e[(nonzero >= 1) & (nonzero <= most)]
+
+
 def _joint_shifts(ws: Workspace, q: np.ndarray, radial: np.ndarray) -> np.ndarray:
     """Configurations :data:`SHIFT_MM` off ``q`` in ``l1``, ``l2`` or the rotation (arc at the tip offset
     ``radial``), one of them or two at once."""
     robot = ws.robot
     l1, l2 = robot.lengths(q)
     arc = SHIFT_MM / np.maximum(radial, SHIFT_MM)  # rad: SHIFT_MM of arc, at most a radian
-    steps = [d for d in np.ndindex(3, 3, 3) if 1 <= sum(x != 1 for x in d) <= 2]  # 6 single, 12 paired
-    return np.vstack([robot.config(l1 + (d1 - 1) * SHIFT_MM, l2 + (d2 - 1) * SHIFT_MM, q[:, 2] + (da - 1) * arc)
-                      for d1, d2, da in steps])
+    return np.vstack([robot.config(l1 + d1 * SHIFT_MM, l2 + d2 * SHIFT_MM, q[:, 2] + da * arc)
+                      for d1, d2, da in _offsets(2)])  # 6 single, 12 paired
 
 
 def _corner_shifts(ws: Workspace, voxel: np.ndarray, q: np.ndarray, mark: np.ndarray) -> np.ndarray:
     """Configurations with the tip :data:`CORNER_VOXELS` off each rim voxel's centre (``voxel``, image
     indices; ``q`` its configuration) toward each of its 26 neighbours outside the reachable ``mark``."""
-    e = np.array([d for d in np.ndindex(3, 3, 3) if d != (1, 1, 1)]) - 1
+    e = _offsets(3)
     nb = voxel[:, None, :] + e[None]
     inside = np.all((nb >= 0) & (nb < np.array(mark.shape)), axis=2)
     out = ~inside
@@ -181,10 +188,9 @@ def suction_steps(ws: Workspace, q: np.ndarray, is_pass: np.ndarray) -> tuple[np
     found = np.zeros(len(need), bool)
     steps = np.zeros((len(need), 3))
     arc = STEP_MM / np.maximum(robot.tip_offset(q[need]), STEP_MM)  # rad: STEP_MM of arc, at most a radian
-    first = [(0, -1, 0), (-1, 0, 0), (1, 0, 0), (0, 1, 0), (0, 0, 1), (0, 0, -1)]
-    dirs = first + [d for d in np.ndindex(3, 3, 3) if d != (1, 1, 1) and tuple(np.subtract(d, 1)) not in first]
-    for k, d in enumerate(dirs):
-        d1, d2, da = (np.subtract(d, 1) if k >= len(first) else d)
+    first = [(0, -1, 0), (-1, 0, 0), (1, 0, 0), (0, 1, 0), (0, 0, 1), (0, 0, -1)]  # l2 inwards first, l1, arc
+    dirs = first + [tuple(d) for d in _offsets(3) if tuple(d) not in first]
+    for d1, d2, da in dirs:
         todo = np.nonzero(~found)[0]
         if not len(todo):
             break
