@@ -268,13 +268,15 @@ def prune_waypoints(ws: Workspace, cover: SuctionGrid, q: np.ndarray, target: np
 
 
 def prune_indices(ws: Workspace, cover: SuctionGrid, q: np.ndarray, target: np.ndarray, jump_mm: float,
-                  fixed: np.ndarray | None = None, direct: np.ndarray | None = None) -> np.ndarray:
+                  fixed: np.ndarray | None = None, direct: np.ndarray | None = None,
+                  covers: list[np.ndarray] | None = None) -> np.ndarray:
     """Drop every waypoint whose neighbours can be joined directly without losing a target voxel.
 
     A waypoint ``k`` (not marked ``fixed``) goes when the move ``k-1 -> k+1`` jumps at most ``jump_mm``,
     keeps the tip in the margin-shrunk volume, passes the motion check, and sweeps every target voxel
     that only the two moves through ``k`` swept (with the tip inside the margin). Counts of how many
     moves sweep each voxel make each test local. ``direct`` (per move): moves that run directly whatever their length.
+    ``covers``: :func:`move_covers` of ``q`` with ``direct`` where the caller has it already.
     Returns the indices of the waypoints kept."""
     n = len(q)
     if n < 3:
@@ -282,7 +284,7 @@ def prune_indices(ws: Workspace, cover: SuctionGrid, q: np.ndarray, target: np.n
     tips = transform_points(ws.robot_to_ras, ws.robot.fk(q))
     is_target = np.zeros(cover.size, bool)
     is_target[target] = True
-    seg = move_covers(ws, cover, q, tips, jump_mm, direct)
+    seg = covers if covers is not None else move_covers(ws, cover, q, tips, jump_mm, direct)
     counts = np.zeros(cover.size, np.int32)
     for s in seg:
         counts[s] += 1
@@ -347,16 +349,19 @@ class AspirationPlanner:
                                                   start, leave, params.jump_mm)
         n_steps = int(is_step.sum())
         tips = transform_points(ws.robot_to_ras, ws.robot.fk(q))
-        swept = move_covers(ws, cover, q, tips, params.jump_mm, is_pass)
-        swept = np.unique(np.concatenate(swept)) if swept else np.zeros(0, np.int64)
+        covers = move_covers(ws, cover, q, tips, params.jump_mm, is_pass)
+        swept = np.unique(np.concatenate(covers)) if covers else np.zeros(0, np.int64)
         grown, relocations = grow_path(ws, cover, cand, target, leave, params, extra, start=q[-1], swept=swept)
+        if len(grown) > 1:  # the greedy moves' covers, after the tour's (each move's computed once)
+            covers += move_covers(ws, cover, grown, transform_points(ws.robot_to_ras, ws.robot.fk(grown)),
+                                  params.jump_mm)
         q = np.vstack([q, grown[1:]])
         is_pass = np.concatenate([is_pass, np.zeros(len(grown) - 1, bool)])
         fixed = np.zeros(len(q), bool)
         fixed[0] = True
         fixed[:-1] |= is_pass
         fixed[1:] |= is_pass  # the passes' ends stay: a pass is one move
-        kept = prune_indices(ws, cover, q, target, params.jump_mm, fixed=fixed, direct=is_pass)
+        kept = prune_indices(ws, cover, q, target, params.jump_mm, fixed=fixed, direct=is_pass, covers=covers)
         q, direct = q[kept], is_pass[kept[:-1]] & (np.diff(kept) == 1)
         if cand.start_q is not None:  # the plan puts the robot's configuration first itself
             q, direct = q[1:], direct[1:]  # (nothing left to do: no stops, the plan is the start alone)
