@@ -10,7 +10,8 @@ from scipy.spatial import cKDTree
 from conftest import PHANTOMS, fine_move_tips as _fine, tips_inside_margin as _inside_margin
 from vcpp.plan.document import PlannerParams, PlanRequest
 from vcpp.planning.aspiration import LEAVE_FRACTION, grow_path, passes_swept, prune_waypoints, sweep_swept
-from vcpp.planning.cover_tour import CORNER_VOXELS, SHIFT_MM, STEP_MM, cover_tour
+from vcpp.planning.cover_tour import (CORNER_VOXELS, SHIFT_MM, STEP_MM, cover_stops, cover_tour, relocate_stops,
+                                     sector_order, stop_candidates)
 from vcpp.planning.two_opt import shortest_order
 from vcpp.planning.pipeline import prepare, warm_up
 from vcpp.planning.planner import candidates
@@ -215,3 +216,42 @@ def test_passes_keep_their_ends_and_two_opt_finds_no_quicker_reversal(case7_tail
         for b in range(a + 2, len(best)):
             trial = np.concatenate([best[:a + 1], best[a + 1:b + 1][::-1, ::-1], best[b + 1:]])
             assert between(trial) >= between(best) - 1e-9
+
+
+def test_moving_the_stops_keeps_every_voxel_they_held_and_only_saves_time(case7_tail):
+    """Stops of the set cover in sector order (the tour before 2-opt), moved by relocate_stops: the
+    moved stops still hold every voxel the first ones held (a k-d tree over the voxel centres, the
+    metric's distance rule), the moves take less time than before, each within the jump limit and
+    passing the motion check, and every stop is one of the places a stop may be."""
+    prep, params, cand, cover, target, passes, swept, leave, tour, n_stops, n_steps = case7_tail
+    ws = prep.workspace
+    robot = ws.robot
+    want = np.zeros(cover.size, bool)
+    want[target] = True
+    want[swept] = False
+    where = stop_candidates(ws, cand)
+    need = want.copy()
+    stops = where[cover_stops(ws, cover, where, need, want, leave)]
+    stops = stops[sector_order(ws, stops, float(cand.q[cand.start][2]), RADIUS)]
+    start = cand.q[cand.start]
+    moved = relocate_stops(ws, cover, where, [np.stack([start, start])] + list(stops), want, params.jump_mm)
+    assert np.allclose(moved[0], start) and all(p.ndim == 1 for p in moved[1:])
+    after = np.array(moved[1:])
+    before_q, after_q = np.vstack([start[None], stops]), np.vstack([start[None], after])
+
+    def total(p):
+        return float(robot.move_time(p[:-1], p[1:]).sum())
+
+    assert total(after_q) < 0.97 * total(before_q) and len(after) <= len(stops)
+    # every voxel the first stops held (of those wanted), within the radius of a moved stop
+    voxels = ws.hematoma.ijk_to_ras_points(cover.centres(np.nonzero(want)[0]).astype(float))
+    held = cKDTree(transform_points(ws.robot_to_ras, robot.fk(stops))).query(voxels)[0] <= RADIUS + 1e-9
+    still = cKDTree(transform_points(ws.robot_to_ras, robot.fk(after))).query(voxels[held])[0] <= RADIUS + 1e-9
+    assert held.sum() > 100 and still.all()
+    # the moves into and out of each moved stop: within the jump limit, passing the motion check
+    new = np.r_[False, cKDTree(stops).query(after)[0] > 1e-12]
+    assert new.sum() > 10 and (cKDTree(where).query(after)[0] < 1e-12).all()
+    into = np.nonzero(new[1:] | new[:-1])[0]  # moves after_q[i] -> after_q[i + 1] touching a moved stop
+    tips = transform_points(ws.robot_to_ras, robot.fk(after_q))
+    assert (np.linalg.norm(tips[into + 1] - tips[into], axis=1) <= params.jump_mm).all()
+    assert ws.motions_valid(after_q[into], after_q[into + 1]).all()

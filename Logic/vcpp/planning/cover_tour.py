@@ -60,6 +60,10 @@ SHIFT_MM = 0.35
 CORNER_VOXELS = 0.37
 #: Stop candidates whose balls are found at once (the search's scratch: about 1 kB each at 2 mm).
 COUNT_CHUNK = 20000
+#: Rounds of ordering and moving stops.
+CYCLES = 2
+#: Configurations tried per replaced stop, quickest first.
+TRIES = 8
 
 
 def _offsets(most: int) -> np.ndarray:
@@ -205,6 +209,124 @@ def suction_steps(ws: Workspace, q: np.ndarray, is_pass: np.ndarray) -> tuple[np
     return np.insert(q, at + 1, steps[found], axis=0), np.insert(is_pass, at, False), is_step
 
 
+def relocate_stops(ws: Workspace, cover: SuctionGrid, where: np.ndarray, path: list, want: np.ndarray,
+                   jump_mm: float, rounds: int = 3) -> list:
+    """The tour ``path`` (pieces in order: a configuration (3,) per stop, an entry and exit (2, 3) per
+    pass and for the start) with each stop moved where its moves in and out are quicker: to the
+    configuration of ``where`` whose ball holds every ``want`` voxel (padded flat mask) that no other
+    stop's holds, the moves passing the jump limit and the motion check; dropped when there is no such
+    voxel."""
+    robot = ws.robot
+    to_ras = ws.robot_to_ras
+    w_tips = transform_points(to_ras, robot.fk(where))
+    tree = cKDTree(w_tips)
+    path = list(path)
+    balls = [None] * len(path)
+    at = [i for i, p in enumerate(path) if p.ndim == 1]
+    if at:
+        starts, flat = cover.swept_each(transform_points(to_ras, robot.fk(np.array([path[i] for i in at]))),
+                                        np.arange(len(at)), len(at))
+        for n, i in enumerate(at):
+            ball = flat[starts[n]:starts[n + 1]]
+            balls[i] = ball[want[ball]]
+    count = np.zeros(cover.size, np.int32)
+    for ball in balls:
+        if ball is not None:
+            count[ball] += 1
+
+    def seconds(a, c, b, has_b):  # the moves a[k] -> c[k] -> b[k] (where ``has_b``; else the path ends at c)
+        return robot.move_time(a, c) + np.where(has_b, robot.move_time(c, b), 0.0)
+
+    def around(i):  # the configurations before and after stop ``i`` (None after the path's end)
+        prev = path[i - 1]
+        nxt = path[i + 1] if i + 1 < len(path) else None
+        return (prev if prev.ndim == 1 else prev[1],
+                None if nxt is None else nxt if nxt.ndim == 1 else nxt[0])
+
+    for _ in range(rounds):
+        # every stop's quicker places first (their moves checked in one batch), then taken one by one
+        # where the stop's own voxels and its neighbours are still what they were
+        at = [i for i in range(1, len(path)) if path[i].ndim == 1]
+        if not at:
+            break
+        stop_q = np.array([path[i] for i in at])
+        a_q = np.array([around(i)[0] for i in at])
+        b_q = [around(i)[1] for i in at]
+        has_b = np.array([b is not None for b in b_q])
+        b_q = np.array([b if b is not None else s for b, s in zip(b_q, stop_q)])
+        now = seconds(a_q, stop_q, b_q, has_b)
+        owns = [balls[i][count[balls[i]] == 1] for i in at]
+        sizes = np.array([len(o) for o in owns])
+        # the places whose ball holds a stop's own voxels (near its first one, then all of them) and that are
+        # quicker, the TRIES quickest of each stop
+        some = np.nonzero(sizes)[0]
+        alts = {}
+        if len(some):
+            centres = ws.hematoma.ijk_to_ras_points(cover.centres(np.concatenate([owns[j] for j in some])).astype(float))
+            first = np.concatenate([[0], np.cumsum(sizes[some])[:-1]])
+            near = tree.query_ball_point(centres[first], cover.radius + 1e-9, return_sorted=True)
+            owner = np.repeat(np.arange(len(some)), [len(x) for x in near])
+            alt = np.concatenate([np.array(x, np.int64) for x in near]) if len(owner) else np.zeros(0, np.int64)
+            per = sizes[some][owner]  # each (stop, place) pair against each of the stop's own voxels
+            pair = np.repeat(np.arange(len(owner)), per)
+            vox = first[owner][pair] + np.arange(len(pair)) - np.repeat(np.cumsum(per) - per, per)
+            inside = ((w_tips[alt[pair]] - centres[vox]) ** 2).sum(-1) <= cover.radius ** 2 + 1e-9
+            holds = np.logical_and.reduceat(inside, np.cumsum(per) - per) if len(pair) else np.zeros(0, bool)
+            j = some[owner]
+            t = seconds(a_q[j], where[alt], b_q[j], has_b[j])
+            keep = holds & (t < now[j] - 1e-9)
+            j, alt, t = j[keep], alt[keep], t[keep]
+            order = np.lexsort((t, j))
+            j, alt = j[order], alt[order]
+            rank = np.arange(len(j)) - np.searchsorted(j, j)
+            for jj, k in zip(j[rank < TRIES], alt[rank < TRIES]):
+                alts.setdefault(int(jj), []).append(int(k))
+        offers = [(at[n], float(now[n]), None, np.array(alts.get(n, []), np.int64)) for n in range(len(at))
+                  if not sizes[n] or n in alts]
+        pairs = [(i, k, side) for i, _, _, alt in offers for k in alt for side in (0, 1)]
+        pairs = [(i, k, side) for i, k, side in pairs if around(i)[side] is not None]
+        ok = {}
+        if pairs:
+            x = np.array([around(i)[side] for i, _, side in pairs])
+            y = where[np.array([k for _, k, _ in pairs])]
+            fine = np.linalg.norm(transform_points(to_ras, robot.fk(x)) - transform_points(to_ras, robot.fk(y)),
+                                  axis=1) <= jump_mm
+            fine[fine] = ws.motions_valid(x[fine], y[fine])
+            ok = {key[:2]: ok.get(key[:2], True) and bool(f) for key, f in zip(pairs, fine)}
+        changed = False
+        drop = set()
+        moved = set()
+        for i, now, own, alt in offers:
+            if i - 1 in moved or i + 1 in moved or i - 1 in drop:
+                continue  # a neighbour changed: the next round looks again
+            mine = balls[i][count[balls[i]] == 1]
+            if not len(mine):
+                a, b = around(i)
+                if b is None or float(robot.move_time(a, b)) <= now + 1e-9:
+                    count[balls[i]] -= 1
+                    drop.add(i)
+                    changed = True
+                continue
+            for k in alt:
+                if not ok.get((i, k), False):
+                    continue
+                ball = cover.swept_by(w_tips[k][None])
+                ball = ball[want[ball]]
+                if np.isin(mine, ball).all():  # the exact rule (the distances above are its prefilter)
+                    count[balls[i]] -= 1
+                    count[ball] += 1
+                    path[i], balls[i] = where[k], ball
+                    moved.add(i)
+                    changed = True
+                    break
+        if drop:
+            keep = [j for j in range(len(path)) if j not in drop]
+            path, balls = [path[j] for j in keep], [balls[j] for j in keep]
+        if not changed:
+            break
+    return path
+
+
 def cover_tour(ws: Workspace, cover: SuctionGrid, cand: Candidates, target: np.ndarray, swept: np.ndarray,
                passes: np.ndarray, start: np.ndarray, leave: int, jump_mm: float
                ) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
@@ -218,24 +340,31 @@ def cover_tour(ws: Workspace, cover: SuctionGrid, cand: Candidates, target: np.n
     need = is_target.copy()
     need[np.asarray(swept, np.int64)] = False
     where = stop_candidates(ws, cand)
+    want = need & is_target
     stops = where[cover_stops(ws, cover, where, need, is_target, leave)]
     start = np.asarray(start, float)
     pieces = np.asarray(passes, float).reshape(-1, 2, 3)
     alpha_end = float(pieces[-1, 1, 2]) if len(pieces) else float(start[2])
     if len(stops):
         stops = stops[sector_order(ws, stops, alpha_end, cover.radius)]
-    # pieces: the start, the passes in their order, the stops in theirs; then 2-opt over all of them
-    ends = np.concatenate([np.stack([start, start])[None], pieces, np.repeat(stops[:, None], 2, axis=1)])
-    on_axis = np.zeros(ends.shape[:2], bool)
-    on_axis[1 + len(pieces):] = (ws.robot.tip_offset(stops) < 1e-6)[:, None]
-    order, flipped = shortest_order(ws, ends, on_axis, jump_mm)
+    # pieces: the start, the passes in their order, the stops in theirs; then 2-opt over all of them,
+    # the stops moved or dropped where that is quicker, and 2-opt again
+    path = [np.stack([start, start])] + list(pieces) + list(stops)
+    for _ in range(CYCLES):
+        ends = np.stack([p if p.ndim == 2 else np.stack([p, p]) for p in path])
+        is_stop = np.array([p.ndim == 1 for p in path])
+        on_axis = np.repeat((is_stop & (ws.robot.tip_offset(ends[:, 0]) < 1e-6))[:, None], 2, axis=1)
+        order, flipped = shortest_order(ws, ends, on_axis, jump_mm)
+        path = [ends[p, 0] if is_stop[p] else ends[p][::-1] if f else ends[p] for p, f in zip(order, flipped)]
+        path = relocate_stops(ws, cover, where, path, want, jump_mm)
+    n_stops = sum(p.ndim == 1 for p in path)
     q, is_pass = [], []
-    for piece, flip in zip(order, flipped):
-        if 1 <= piece <= len(pieces):
-            q += list(ends[piece][::-1] if flip else ends[piece])
+    for i, piece in enumerate(path):
+        if piece.ndim == 2 and i > 0:
+            q += list(piece)
             is_pass += [True, False]  # the pass, then the move to the next piece
         else:
-            q.append(ends[piece, 0])
+            q.append(piece if piece.ndim == 1 else piece[0])
             is_pass.append(False)
     q, is_pass = np.array(q), np.array(is_pass[:-1], bool)
     on_axis = ws.robot.tip_offset(q) < 1e-6
@@ -243,4 +372,4 @@ def cover_tour(ws: Workspace, cover: SuctionGrid, cand: Candidates, target: np.n
         if i and not (is_pass[i - 1] or (i < len(is_pass) and is_pass[i])):
             q[i, 2] = q[i - 1, 2]  # a stop on the axis has no rotation of its own: do not turn
     q, is_pass, is_step = suction_steps(ws, q, is_pass)
-    return q, is_pass, is_step, len(stops)
+    return q, is_pass, is_step, n_stops
