@@ -248,10 +248,12 @@ def test_moving_the_stops_keeps_every_voxel_they_held_and_only_saves_time(case7_
     held = cKDTree(transform_points(ws.robot_to_ras, robot.fk(stops))).query(voxels)[0] <= RADIUS + 1e-9
     still = cKDTree(transform_points(ws.robot_to_ras, robot.fk(after))).query(voxels[held])[0] <= RADIUS + 1e-9
     assert held.sum() > 100 and still.all()
-    # the moves into and out of each moved stop: within the jump limit, passing the motion check
-    new = np.r_[False, cKDTree(stops).query(after)[0] > 1e-12]
+    # every move the path did not have (into and out of a moved stop, past a dropped one): within the jump
+    # limit, passing the motion check
+    new = cKDTree(stops).query(after)[0] > 1e-12
     assert new.sum() > 10 and (cKDTree(where).query(after)[0] < 1e-12).all()
-    into = np.nonzero(new[1:] | new[:-1])[0]  # moves after_q[i] -> after_q[i + 1] touching a moved stop
+    had = {(tuple(a), tuple(b)) for a, b in zip(before_q[:-1], before_q[1:])}
+    into = np.array([i for i in range(len(after_q) - 1) if (tuple(after_q[i]), tuple(after_q[i + 1])) not in had])
     tips = transform_points(ws.robot_to_ras, robot.fk(after_q))
     assert (np.linalg.norm(tips[into + 1] - tips[into], axis=1) <= params.jump_mm).all()
     assert ws.motions_valid(after_q[into], after_q[into + 1]).all()

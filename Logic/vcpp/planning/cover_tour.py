@@ -17,6 +17,11 @@ near one particular rim voxel reaches. Growing a path into it move by move (the 
 * **Order**: around the axis in one turning direction, a sector at a time (an arc of the suction
   radius at the stops' median distance from the axis), up and down the axis in turn; then 2-opt with
   kicks on the move time (:mod:`.two_opt`).
+* **Moved stops** (:func:`relocate_stops`): then each stop goes, where its moves in and out get
+  quicker, to the place whose ball holds every voxel no other stop's holds (a stop holding none of
+  its own goes); then 2-opt and the moves once more (:data:`CYCLES`). 1.80 -> 1.70x the bound
+  (geometric mean over the 14 shipped cases at 2 and 3 mm margins), the worst 2.48 -> 2.32, the
+  in-margin sweep within -0.1 to +0.5 points of before.
 * **Suction steps**: a stop whose moves in and out both leave the margin runs them with suction off
   and would sweep nothing; it gets a step of :data:`STEP_MM` (in a tube's length, of arc, or in two
   or three of them) inside the margin with suction on. The
@@ -27,7 +32,7 @@ Measured against the greedy path alone after the same passes (the 14 shipped cas
 suction, docs/notes.md): the time over the sweep bound 3.1-10.9 -> 2.5-7.5 with the stops in sector
 order and 2-opt, 2.1-6.3 with the passes in the same order, faster on every one of the 28 runs for
 the same in-margin swept coverage or more (within 0.2 points). Since then (helices, shifted stops,
-kicks) 1.3-2.9 on those runs.
+kicks, moved stops) 1.3-2.8 on those runs (benchmarks/README.md).
 """
 
 from __future__ import annotations
@@ -42,7 +47,7 @@ from ..robot.entry import transform_points
 from .interface import Candidates
 from .metrics import moves_keep_margin, tips_keep_margin
 from .suction import SuctionGrid
-from .two_opt import shortest_order
+from .two_opt import path_seconds, shortest_order
 from .workspace import Workspace
 
 #: The suction step at a stop that is reached and left with suction off (mm of ``l1``, ``l2`` or arc).
@@ -60,9 +65,9 @@ SHIFT_MM = 0.35
 CORNER_VOXELS = 0.37
 #: Stop candidates whose balls are found at once (the search's scratch: about 1 kB each at 2 mm).
 COUNT_CHUNK = 20000
-#: Rounds of ordering and moving stops.
+#: Rounds of 2-opt and moving the stops (a third: no change on the 28 runs).
 CYCLES = 2
-#: Configurations tried per replaced stop, quickest first.
+#: Places tried per moved stop, quickest first (24: no change).
 TRIES = 8
 
 
@@ -237,6 +242,10 @@ def relocate_stops(ws: Workspace, cover: SuctionGrid, where: np.ndarray, path: l
     def seconds(a, c, b, has_b):  # the moves a[k] -> c[k] -> b[k] (where ``has_b``; else the path ends at c)
         return robot.move_time(a, c) + np.where(has_b, robot.move_time(c, b), 0.0)
 
+    def valid_move(x, y):  # within the jump limit and passing the motion check
+        tx, ty = transform_points(to_ras, robot.fk(np.stack([x, y])))
+        return bool(np.linalg.norm(ty - tx) <= jump_mm and ws.motions_valid(x[None], y[None])[0])
+
     def around(i):  # the configurations before and after stop ``i`` (None after the path's end)
         prev = path[i - 1]
         nxt = path[i + 1] if i + 1 < len(path) else None
@@ -302,7 +311,8 @@ def relocate_stops(ws: Workspace, cover: SuctionGrid, where: np.ndarray, path: l
             mine = balls[i][count[balls[i]] == 1]
             if not len(mine):
                 a, b = around(i)
-                if b is None or float(robot.move_time(a, b)) <= now + 1e-9:
+                joined = b is None or (float(robot.move_time(a, b)) <= now + 1e-9 and valid_move(a, b))
+                if joined:  # the move that replaces its two runs directly (no retraction path)
                     count[balls[i]] -= 1
                     drop.add(i)
                     changed = True
@@ -350,6 +360,7 @@ def cover_tour(ws: Workspace, cover: SuctionGrid, cand: Candidates, target: np.n
     # pieces: the start, the passes in their order, the stops in theirs; then 2-opt over all of them,
     # the stops moved or dropped where that is quicker, and 2-opt again
     path = [np.stack([start, start])] + list(pieces) + list(stops)
+    best, best_s = None, np.inf
     for _ in range(CYCLES):
         ends = np.stack([p if p.ndim == 2 else np.stack([p, p]) for p in path])
         is_stop = np.array([p.ndim == 1 for p in path])
@@ -357,6 +368,13 @@ def cover_tour(ws: Workspace, cover: SuctionGrid, cand: Candidates, target: np.n
         order, flipped = shortest_order(ws, ends, on_axis, jump_mm)
         path = [ends[p, 0] if is_stop[p] else ends[p][::-1] if f else ends[p] for p, f in zip(order, flipped)]
         path = relocate_stops(ws, cover, where, path, want, jump_mm)
+        # the quickest cycle's path (2-opt from moved stops may meet motion checks that cost a retraction)
+        flat = np.vstack([p[None] if p.ndim == 1 else p[1:] if i == 0 else p for i, p in enumerate(path)])
+        at_stop = np.concatenate([[p.ndim == 1] * (1 if p.ndim == 1 or i == 0 else 2) for i, p in enumerate(path)])
+        s = path_seconds(ws, flat, at_stop & (ws.robot.tip_offset(flat) < 1e-6), jump_mm)
+        if s < best_s - 1e-9:
+            best, best_s = path, s
+    path = best
     n_stops = sum(p.ndim == 1 for p in path)
     q, is_pass = [], []
     for i, piece in enumerate(path):

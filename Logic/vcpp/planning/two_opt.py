@@ -232,6 +232,26 @@ def shortest_order(ws: Workspace, ends: np.ndarray, on_axis: np.ndarray, jump_mm
     return order, flip[order].astype(bool)
 
 
+def path_seconds(ws: Workspace, q: np.ndarray, on_axis: np.ndarray, jump_mm: float) -> float:
+    """Seconds of the moves of the path ``q`` (n, 3) as 2-opt costs them: direct at the velocity limits,
+    or the retraction path where a move jumps over ``jump_mm`` or fails the motion check; ``on_axis``
+    (n,): configurations whose tip is on the axis (their rotation is free)."""
+    robot = ws.robot
+    if len(q) < 2:
+        return 0.0
+    a, b = q[:-1], q[1:]
+    rot = np.abs(robot.angle_difference(a[:, 2], b[:, 2])) / robot.v_alpha
+    rot[on_axis[:-1] | on_axis[1:]] = 0.0
+    l1a, l2a = robot.lengths(a)
+    l1b, l2b = robot.lengths(b)
+    direct = np.maximum(np.maximum(np.abs(b[:, 0] - a[:, 0]), np.abs(b[:, 1] - a[:, 1])) / robot.v_beta, rot)
+    tips = robot.fk(q)
+    runs = np.linalg.norm(tips[1:] - tips[:-1], axis=1) <= jump_mm
+    runs[runs] = ws.motions_valid(a[runs], b[runs])
+    sheathed = (l2a + l2b) / robot.v_beta + np.maximum(np.abs(l1b - l1a) / robot.v_beta, rot)
+    return float(np.where(runs, direct, sheathed).sum())
+
+
 def ordered_path(ends: np.ndarray, order: np.ndarray, flipped: np.ndarray) -> np.ndarray:
     """The configurations of the pieces ``ends`` (m, 2, 3) in ``order``, each flipped piece exit first:
     (2 m, 3), entry and exit of each piece in turn."""
