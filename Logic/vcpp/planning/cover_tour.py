@@ -242,10 +242,6 @@ def relocate_stops(ws: Workspace, cover: SuctionGrid, where: np.ndarray, path: l
     def seconds(a, c, b, has_b):  # the moves a[k] -> c[k] -> b[k] (where ``has_b``; else the path ends at c)
         return robot.move_time(a, c) + np.where(has_b, robot.move_time(c, b), 0.0)
 
-    def valid_move(x, y):  # within the jump limit and passing the motion check
-        tx, ty = transform_points(to_ras, robot.fk(np.stack([x, y])))
-        return bool(np.linalg.norm(ty - tx) <= jump_mm and ws.motions_valid(x[None], y[None])[0])
-
     def around(i):  # the configurations before and after stop ``i`` (None after the path's end)
         prev = path[i - 1]
         nxt = path[i + 1] if i + 1 < len(path) else None
@@ -290,28 +286,26 @@ def relocate_stops(ws: Workspace, cover: SuctionGrid, where: np.ndarray, path: l
             rank = np.arange(len(j)) - np.searchsorted(j, j)
             for jj, k in zip(j[rank < TRIES], alt[rank < TRIES]):
                 alts.setdefault(int(jj), []).append(int(k))
-        offers = [(at[n], float(now[n]), None, np.array(alts.get(n, []), np.int64)) for n in range(len(at))
+        offers = [(at[n], float(now[n]), np.array(alts.get(n, []), np.int64)) for n in range(len(at))
                   if not sizes[n] or n in alts]
-        pairs = [(i, k, side) for i, _, _, alt in offers for k in alt for side in (0, 1)]
+        pairs = [(i, k, side) for i, _, alt in offers for k in alt for side in (0, 1)]
         pairs = [(i, k, side) for i, k, side in pairs if around(i)[side] is not None]
         ok = {}
         if pairs:
             x = np.array([around(i)[side] for i, _, side in pairs])
             y = where[np.array([k for _, k, _ in pairs])]
-            fine = np.linalg.norm(transform_points(to_ras, robot.fk(x)) - transform_points(to_ras, robot.fk(y)),
-                                  axis=1) <= jump_mm
-            fine[fine] = ws.motions_valid(x[fine], y[fine])
+            fine = ws.moves_run_directly(x, y, jump_mm)
             ok = {key[:2]: ok.get(key[:2], True) and bool(f) for key, f in zip(pairs, fine)}
         changed = False
         drop = set()
         moved = set()
-        for i, now, own, alt in offers:
+        for i, now, alt in offers:
             if i - 1 in moved or i + 1 in moved or i - 1 in drop:
                 continue  # a neighbour changed: the next round looks again
             mine = balls[i][count[balls[i]] == 1]
             if not len(mine):
                 a, b = around(i)
-                joined = b is None or (float(robot.move_time(a, b)) <= now + 1e-9 and valid_move(a, b))
+                joined = b is None or (float(robot.move_time(a, b)) <= now + 1e-9 and ws.moves_run_directly(a, b, jump_mm)[0])
                 if joined:  # the move that replaces its two runs directly (no retraction path)
                     count[balls[i]] -= 1
                     drop.add(i)

@@ -232,24 +232,30 @@ def shortest_order(ws: Workspace, ends: np.ndarray, on_axis: np.ndarray, jump_mm
     return order, flip[order].astype(bool)
 
 
+@njit(cache=True)
+def _path_s(q, tips, l1, l2, on_axis, config, bad, v_beta, v_alpha, free, jump):  # pragma: no cover - compiled
+    """Seconds of the moves ``q[i] -> q[i + 1]`` of a path, each as :func:`_move_s` costs it."""
+    total = 0.0
+    for i in range(q.shape[0] - 1):
+        total += _move_s(q, tips, l1, l2, on_axis, config, bad, i, i + 1, v_beta, v_alpha, free, jump)
+    return total
+
+
 def path_seconds(ws: Workspace, q: np.ndarray, on_axis: np.ndarray, jump_mm: float) -> float:
-    """Seconds of the moves of the path ``q`` (n, 3) as 2-opt costs them: direct at the velocity limits,
-    or the retraction path where a move jumps over ``jump_mm`` or fails the motion check; ``on_axis``
-    (n,): configurations whose tip is on the axis (their rotation is free)."""
+    """Seconds of the moves of the path ``q`` (n, 3) as 2-opt costs them (:func:`_move_s`): direct at the
+    velocity limits, or the retraction path where a move jumps over ``jump_mm`` or fails the motion
+    check; ``on_axis`` (n,): configurations whose tip is on the axis (their rotation is free)."""
     robot = ws.robot
-    if len(q) < 2:
+    n = len(q)
+    if n < 2:
         return 0.0
-    a, b = q[:-1], q[1:]
-    rot = np.abs(robot.angle_difference(a[:, 2], b[:, 2])) / robot.v_alpha
-    rot[on_axis[:-1] | on_axis[1:]] = 0.0
-    l1a, l2a = robot.lengths(a)
-    l1b, l2b = robot.lengths(b)
-    direct = np.maximum(np.maximum(np.abs(b[:, 0] - a[:, 0]), np.abs(b[:, 1] - a[:, 1])) / robot.v_beta, rot)
-    tips = robot.fk(q)
-    runs = np.linalg.norm(tips[1:] - tips[:-1], axis=1) <= jump_mm
-    runs[runs] = ws.motions_valid(a[runs], b[runs])
-    sheathed = (l2a + l2b) / robot.v_beta + np.maximum(np.abs(l1b - l1a) / robot.v_beta, rot)
-    return float(np.where(runs, direct, sheathed).sum())
+    q = np.ascontiguousarray(q, dtype=float)
+    i = np.arange(n - 1)
+    bad = (i * n + i + 1)[~ws.moves_run_directly(q[:-1], q[1:], jump_mm)]  # keys as _move_s reads them
+    l1, l2 = (np.ascontiguousarray(x) for x in robot.lengths(q))
+    return float(_path_s(q, np.ascontiguousarray(robot.fk(q)), l1, l2, np.ascontiguousarray(on_axis, dtype=np.bool_),
+                         np.arange(n), bad.astype(np.int64), robot.v_beta, robot.v_alpha, robot.free_rotation,
+                         float(jump_mm)))
 
 
 def ordered_path(ends: np.ndarray, order: np.ndarray, flipped: np.ndarray) -> np.ndarray:

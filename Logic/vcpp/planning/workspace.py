@@ -290,6 +290,15 @@ class Workspace:
         qs, starts = r.sample_moves(q_from, q_to, counts)
         return ends & np.logical_and.reduceat(self.valid(qs), starts)
 
+    def moves_run_directly(self, q_from: np.ndarray, q_to: np.ndarray, jump_mm: float) -> np.ndarray:
+        """Whether each move ``q_from[i] -> q_to[i]`` runs as one synchronous move: its tip jumps at most
+        ``jump_mm`` and it passes the motion check (else the motion assembly sends it through the
+        retraction path)."""
+        q_from, q_to = np.atleast_2d(q_from), np.atleast_2d(q_to)
+        ok = np.linalg.norm(self.robot.fk(q_to) - self.robot.fk(q_from), axis=1) <= jump_mm
+        ok[ok] = self.motions_valid(q_from[ok], q_to[ok])
+        return ok
+
     def motion_valid(self, q_from: np.ndarray, q_to: np.ndarray) -> bool:
         return bool(self.motions_valid(np.asarray(q_from)[None], np.asarray(q_to)[None])[0])
 
