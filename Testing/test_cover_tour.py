@@ -10,8 +10,8 @@ from scipy.spatial import cKDTree
 from conftest import PHANTOMS, fine_move_tips as _fine, tips_inside_margin as _inside_margin
 from vcpp.plan.document import PlannerParams, PlanRequest
 from vcpp.planning.aspiration import LEAVE_FRACTION, grow_path, passes_swept, prune_waypoints, sweep_swept
-from vcpp.planning.cover_tour import (CORNER_VOXELS, SHIFT_MM, STEP_MM, cover_stops, cover_tour, relocate_stops,
-                                     sector_order, stop_candidates)
+from vcpp.planning.cover_tour import (CORNER_VOXELS, SHIFT_MM, STEP_MM, cover_stops, cover_tour, drop_costly_stops,
+                                     relocate_stops, sector_order, stop_candidates)
 from vcpp.planning.two_opt import shortest_order
 from vcpp.planning.pipeline import prepare, warm_up
 from vcpp.planning.planner import candidates
@@ -257,3 +257,39 @@ def test_moving_the_stops_keeps_every_voxel_they_held_and_only_saves_time(case7_
     tips = transform_points(ws.robot_to_ras, robot.fk(after_q))
     assert (np.linalg.norm(tips[into + 1] - tips[into], axis=1) <= params.jump_mm).all()
     assert ws.motions_valid(after_q[into], after_q[into + 1]).all()
+
+
+def test_dropping_the_costliest_stops_spends_only_the_share_and_only_saves_time(case7_tail):
+    """A full set cover (nothing left) in sector order, then drop_costly_stops with the plan's share: what no
+    stop holds any more (a k-d tree over the voxel centres) is at most the share, the stops kept are the
+    first ones in their order, the moves take less time, and every move that joins a dropped stop's
+    neighbours is within the jump limit and passes the motion check. With no share, nothing is lost."""
+    prep, params, cand, cover, target, passes, swept, leave, tour, n_stops, n_steps = case7_tail
+    ws = prep.workspace
+    robot = ws.robot
+    want = np.zeros(cover.size, bool)
+    want[target] = True
+    want[swept] = False
+    where = stop_candidates(ws, cand)
+    stops = where[cover_stops(ws, cover, where, want.copy(), want, 0)]
+    stops = stops[sector_order(ws, stops, float(cand.q[cand.start][2]), RADIUS)]
+    start = cand.q[cand.start]
+    path = [np.stack([start, start])] + list(stops)
+    kept = np.array(drop_costly_stops(ws, cover, path, want, leave, params.jump_mm)[1:])
+    voxels = ws.hematoma.ijk_to_ras_points(cover.centres(np.nonzero(want)[0]).astype(float))
+
+    def unheld(q):
+        return int((cKDTree(transform_points(ws.robot_to_ras, robot.fk(q))).query(voxels)[0] > RADIUS + 1e-9).sum())
+
+    assert unheld(stops) == 0 and 0 < unheld(kept) <= leave and len(kept) < len(stops)
+    # with no share to spend only stops that hold nothing of their own go
+    assert unheld(np.array(drop_costly_stops(ws, cover, path, want, 0, params.jump_mm)[1:])) == 0
+    index = cKDTree(stops).query(kept)
+    assert (index[0] < 1e-12).all() and (np.diff(index[1]) > 0).all()  # a subsequence of the first stops
+    before_q, after_q = np.vstack([start[None], stops]), np.vstack([start[None], kept])
+    assert robot.move_time(after_q[:-1], after_q[1:]).sum() < robot.move_time(before_q[:-1], before_q[1:]).sum() - 1.0
+    at = np.concatenate([[-1], index[1]])  # each waypoint's place in the first path (-1: the start)
+    joins = np.nonzero(np.diff(at) > 1)[0]
+    tips = transform_points(ws.robot_to_ras, robot.fk(after_q))
+    assert len(joins) and (np.linalg.norm(tips[joins + 1] - tips[joins], axis=1) <= params.jump_mm).all()
+    assert ws.motions_valid(after_q[joins], after_q[joins + 1]).all()

@@ -10,7 +10,7 @@ near one particular rim voxel reaches. Growing a path into it move by move (the 
   rim of the reachable set, at configurations off them (:data:`SHIFT_MM` in one or two joints, or
   :data:`CORNER_VOXELS` toward a voxel's edges and corners) that are still inside the margin by the
   rule every move is held to: each stop the one whose ball holds the most still-unswept target
-  voxels, until at most ``leave`` are left. A stop that sweeps one voxel counts too: the tour reaches
+  voxels, until none is left. A stop that sweeps one voxel counts too: the tour reaches
   it in a second or two, the greedy path did not. The shifted stops are what the deepest of the rim
   needs: a voxel the suction radius beyond the outermost reachable centre is in a centre's ball only
   from its own nearest one.
@@ -22,6 +22,10 @@ near one particular rim voxel reaches. Growing a path into it move by move (the 
   its own goes); then 2-opt and the moves once more (:data:`CYCLES`). 1.80 -> 1.70x the bound
   (geometric mean over the 14 shipped cases at 2 and 3 mm margins), the worst 2.48 -> 2.32, the
   in-margin sweep within -0.1 to +0.5 points of before.
+* **The share left, spent on time** (:func:`drop_costly_stops`): the cover runs until nothing is left;
+  in each cycle, after the moves, the stops whose own voxels cost the most seconds each go while at
+  most ``leave`` voxels go in all (the greedy cover's last balls are cheap as often as not). 1.70 ->
+  1.66x the bound on the 28 margin runs, better on 27 of them, the in-margin sweep within 0.4 points.
 * **Suction steps**: a stop whose moves in and out both leave the margin runs them with suction off
   and would sweep nothing; it gets a step of :data:`STEP_MM` (in a tube's length, of arc, or in two
   or three of them) inside the margin with suction on. The
@@ -331,6 +335,73 @@ def relocate_stops(ws: Workspace, cover: SuctionGrid, where: np.ndarray, path: l
     return path
 
 
+def drop_costly_stops(ws: Workspace, cover: SuctionGrid, path: list, want: np.ndarray, leave: int,
+                      jump_mm: float) -> list:
+    """The tour ``path`` (pieces as :func:`relocate_stops` takes them) without the stops whose own voxels
+    (``want`` voxels, padded flat mask, that no other stop's ball holds) cost the most seconds of motion
+    each, while no stop's ball holds at most ``leave`` of the ``want`` voxels in all: the share the plan
+    may leave spent where it saves the most time, not on the greedy cover's last balls. A stop goes only
+    where its neighbours join by a move that runs directly (jump limit, motion check)."""
+    robot = ws.robot
+    at = [i for i in range(1, len(path)) if path[i].ndim == 1]
+    if not at:
+        return path
+    starts, flat = cover.swept_each(transform_points(ws.robot_to_ras, robot.fk(np.array([path[i] for i in at]))),
+                                    np.arange(len(at)), len(at))
+    balls = {i: flat[starts[n]:starts[n + 1]][want[flat[starts[n]:starts[n + 1]]]] for n, i in enumerate(at)}
+    count = np.zeros(cover.size, np.int32)
+    for ball in balls.values():
+        count[ball] += 1
+    budget = leave - int(np.count_nonzero(want & (count == 0)))  # what the stops leave already
+    prv = list(range(-1, len(path) - 1))
+    nxt = list(range(1, len(path) + 1))
+
+    def exit_q(j):  # where the robot leaves piece j (a pass's exit)
+        return path[j] if path[j].ndim == 1 else path[j][1]
+
+    def entry_q(j):  # where the robot reaches piece j (a pass's entry)
+        return path[j] if path[j].ndim == 1 else path[j][0]
+
+    def offer(i):  # (seconds saved per own voxel, own voxels, seconds saved) of dropping stop i
+        own = int(np.count_nonzero(count[balls[i]] == 1))
+        a = exit_q(prv[i])
+        s = path[i]
+        if nxt[i] >= len(path):
+            saved = float(robot.move_time(a, s))
+        else:
+            b = entry_q(nxt[i])
+            saved = float(robot.move_time(a, s) + robot.move_time(s, b) - robot.move_time(a, b))
+        return saved / max(own, 0.5), own, saved
+
+    heap = []
+    for i in at:
+        rate, own, saved = offer(i)
+        if saved > 0 and own <= budget:
+            heap.append((-rate, i))
+    heapq.heapify(heap)
+    dropped = set()
+    while heap:
+        _, i = heapq.heappop(heap)
+        if i in dropped:
+            continue
+        rate, own, saved = offer(i)
+        if saved <= 0 or own > budget:
+            continue
+        if heap and rate < -heap[0][0] - 1e-12:
+            heapq.heappush(heap, (-rate, i))  # its neighbours or voxels changed: look again later
+            continue
+        if nxt[i] < len(path) and not ws.moves_run_directly(exit_q(prv[i]), entry_q(nxt[i]), jump_mm)[0]:
+            continue
+        count[balls[i]] -= 1
+        budget -= own
+        dropped.add(i)
+        a, b = prv[i], nxt[i]
+        nxt[a] = b
+        if b < len(path):
+            prv[b] = a
+    return [p for j, p in enumerate(path) if j not in dropped]
+
+
 def cover_tour(ws: Workspace, cover: SuctionGrid, cand: Candidates, target: np.ndarray, swept: np.ndarray,
                passes: np.ndarray, start: np.ndarray, leave: int, jump_mm: float
                ) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
@@ -345,14 +416,15 @@ def cover_tour(ws: Workspace, cover: SuctionGrid, cand: Candidates, target: np.n
     need[np.asarray(swept, np.int64)] = False
     where = stop_candidates(ws, cand)
     want = need & is_target
-    stops = where[cover_stops(ws, cover, where, need, is_target, leave)]
+    stops = where[cover_stops(ws, cover, where, need, is_target, 0)]
     start = np.asarray(start, float)
     pieces = np.asarray(passes, float).reshape(-1, 2, 3)
     alpha_end = float(pieces[-1, 1, 2]) if len(pieces) else float(start[2])
     if len(stops):
         stops = stops[sector_order(ws, stops, alpha_end, cover.radius)]
     # pieces: the start, the passes in their order, the stops in theirs; then 2-opt over all of them,
-    # the stops moved or dropped where that is quicker, and 2-opt again
+    # the stops moved or dropped where that is quicker, the share left spent where it saves the most
+    # time, and 2-opt again
     path = [np.stack([start, start])] + list(pieces) + list(stops)
     best, best_s = None, np.inf
     for _ in range(CYCLES):
@@ -362,6 +434,7 @@ def cover_tour(ws: Workspace, cover: SuctionGrid, cand: Candidates, target: np.n
         order, flipped = shortest_order(ws, ends, on_axis, jump_mm)
         path = [ends[p, 0] if is_stop[p] else ends[p][::-1] if f else ends[p] for p, f in zip(order, flipped)]
         path = relocate_stops(ws, cover, where, path, want, jump_mm)
+        path = drop_costly_stops(ws, cover, path, want, leave, jump_mm)
         # the quickest cycle's path (2-opt from moved stops may meet motion checks that cost a retraction)
         flat = np.vstack([p[None] if p.ndim == 1 else p[1:] if i == 0 else p for i, p in enumerate(path)])
         at_stop = np.concatenate([[p.ndim == 1] * (1 if p.ndim == 1 or i == 0 else 2) for i, p in enumerate(path)])
