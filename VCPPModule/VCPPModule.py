@@ -357,13 +357,13 @@ class VCPPModuleLogic(ScriptedLoadableModuleLogic):
     @staticmethod
     def statusText(metrics: dict) -> str:
         """The plan's headline for the status line: the whole-clot outcome with what it assumes, the
-        estimated time against the fastest possible, and what pieces are left untouched."""
-        from vcpp.measures import untouched_line, verdict_line
+        estimated time against the fastest sweep at the tip speed, and what pieces are left untouched."""
+        from vcpp.measures import bound_phrase, untouched_line, verdict_line
 
         text = verdict_line(metrics)
         text += f"; estimated {metrics['est_time_s'] / 60:.0f} min"
         if metrics.get("time_over_bound"):
-            text += f" ({metrics['time_over_bound']:.1f}x the fastest possible for what it removes)"
+            text += f" ({bound_phrase(metrics)})"
         text += f", {metrics['waypoints']} waypoints, planned in {metrics['planning_time_s']:.2f} s"
         line = untouched_line(metrics)
         return text + (f"\n{line}" if line else "")

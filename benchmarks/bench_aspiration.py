@@ -8,7 +8,7 @@ velocity limits plus a 1 s dwell per visited waypoint for the planners that stop
 none for the aspiration planner, which sweeps as it moves),
 swept coverage (all of it, and the part swept with the tip inside the safety margin; suction-on
 moves only), the predicted whole-clot residual, the share of the tip path closer to the wall than
-the margin (out %), the estimated time over the fastest possible sweep of what it removes (x bound),
+the margin (out %), the estimated time over the fastest sweep of what it removes by a tip at 2.5 mm/s (x bound),
 and the ratios VCPP / aspiration. Planning time of the aspiration planner
 in the last column.
 

@@ -68,8 +68,9 @@ MEASURES: tuple[Measure, ...] = (
             f"at least {_P} % of the whole clot removed (MISTIE III's surgical-performance analysis)"),
     Measure("left_out_ml", "in pieces the plan does not reach", "ml", 2,
             "volume of the pieces the tip path does not work in (they stay as they are)"),
-    Measure("sweep_bound_s", "fastest possible sweep of it", "min", 1,
-            "removed volume / (pi r_a^2 x the fastest tip speed): no path removes it sooner", table=False),
+    Measure("sweep_bound_s", "fastest sweep of it at the tip speed", "min", 1,
+            "removed volume / (pi r_a^2 x tip_speed_mm_s): no tip path at that speed removes it sooner (moves "
+            "that turn the inner tube or slide the tubes against each other can move the tip faster)", table=False),
     # the planned piece (the paper's metrics)
     Measure("planned_piece_ml", "planned piece", "ml", 2, "the piece the trajectory works in"),
     Measure("planned_piece_residual_ml", "planned piece's residual", "ml", 2, "what the plan leaves of the planned piece"),
@@ -97,7 +98,8 @@ MEASURES: tuple[Measure, ...] = (
     Measure("dist_r3", "distR3 tip path", "mm", 1, "the tip's path length under synchronous motion"),
     Measure("est_time_s", "estimated execution", "min", 1,
             "moves at the actuator velocity limits plus the dwell at each visit"),
-    Measure("time_over_bound", "  x the fastest possible", "", 2, "est_time_s / sweep_bound_s", table=False),
+    Measure("time_over_bound", "  x the fastest sweep at the tip speed", "", 2, "est_time_s / sweep_bound_s",
+            table=False),
     Measure("planning_time_s", "planning time", "s", 3, "reading, margin, reachability, planning and metrics"),
 )
 
@@ -106,6 +108,8 @@ ASSUMPTIONS: tuple[Measure, ...] = (
     Measure("margin_mm", "safety margin", "mm", 1, "the tip keeps this distance from the clot's wall"),
     Measure("aspiration_radius_mm", "suction radius", "mm", 1, "suction clears voxel centres within it of the tip"),
     Measure("dwell_s", "dwell at each visit", "s", 1, "the stop at each visited voxel in the time estimate"),
+    Measure("tip_speed_mm_s", "tip speed of the bound", "mm/s", 1,
+            "sweep_bound_s's tip speed: the tubes' velocity limit v_beta (the paper's 2.5 mm/s)"),
 )
 
 _BY_KEY = {m.key: m for m in MEASURES + ASSUMPTIONS}
@@ -144,6 +148,14 @@ def verdict_line(metrics: dict) -> str:
             f"({'meets' if metrics['meets_residual_15ml'] else 'misses'} <= {_R:g} ml), removal {100 * f:.0f} % "
             f"({'meets' if metrics['meets_reduction_70pct'] else 'misses'} >= {_P} %)"
             + (f"; assumes {' and '.join(assumes)}" if assumes else ""))
+
+
+def bound_phrase(metrics: dict) -> str:
+    """The estimated time against the sweep bound, with the tip speed it assumes (a plan's moves may take
+    the tip faster: the bound is a yardstick, not a floor)."""
+    v = metrics.get("tip_speed_mm_s")
+    at = f" by a tip at {v:g} mm/s" if v else ""
+    return f"{metrics['time_over_bound']:.1f}x the fastest sweep of what it removes{at}"
 
 
 def markdown() -> str:

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from ..measures import table_rows, untouched_line, verdict_line
+from ..measures import bound_phrase, table_rows, untouched_line, verdict_line
 
 #: Seconds of a command that are not measures of the plan (how long writing took), shown under them.
 TIMING_ROWS = [
@@ -25,8 +25,7 @@ def print_plan_table(results: list, names: list[str]) -> None:
         m = r.metrics
         bound = ""
         if m.get("time_over_bound"):
-            bound = (f"; estimated {m['est_time_s'] / 60:.0f} min ({m['time_over_bound']:.1f}x the fastest possible "
-                     f"for what it removes)")
+            bound = f"; estimated {m['est_time_s'] / 60:.0f} min ({bound_phrase(m)})"
         print(f"{r.plan.params.planner}: {verdict_line(m)}{bound}")
     line = untouched_line(results[0].metrics)
     if line:
