@@ -12,7 +12,7 @@ from vcpp.plan.document import PlannerParams, PlanRequest
 from vcpp.planning.aspiration import LEAVE_FRACTION, grow_path, passes_swept, prune_waypoints, sweep_swept
 from vcpp.planning.cover_tour import (CORNER_VOXELS, SHIFT_MM, STEP_MM, cover_stops, cover_tour, drop_costly_stops,
                                      relocate_stops, sector_order, stop_candidates)
-from vcpp.planning.two_opt import shortest_order
+from vcpp.planning.two_opt import moves_seconds, shortest_order
 from vcpp.planning.pipeline import prepare, warm_up
 from vcpp.planning.planner import candidates
 from vcpp.planning.suction import SuctionGrid
@@ -262,8 +262,9 @@ def test_moving_the_stops_keeps_every_voxel_they_held_and_only_saves_time(case7_
 def test_dropping_the_costliest_stops_spends_only_the_share_and_only_saves_time(case7_tail):
     """A full set cover (nothing left) in sector order, then drop_costly_stops with the plan's share: what no
     stop holds any more (a k-d tree over the voxel centres) is at most the share, the stops kept are the
-    first ones in their order, the moves take less time, and every move that joins a dropped stop's
-    neighbours is within the jump limit and passes the motion check. With no share, nothing is lost."""
+    first ones in their order, and the path takes less time as the motion assembly runs it (a move within
+    the jump limit that passes the motion check directly, any other through the retraction path: sheathe
+    the curve, move the outer tube and turn, unsheathe). With no share, nothing is lost."""
     prep, params, cand, cover, target, passes, swept, leave, tour, n_stops, n_steps = case7_tail
     ws = prep.workspace
     robot = ws.robot
@@ -286,10 +287,22 @@ def test_dropping_the_costliest_stops_spends_only_the_share_and_only_saves_time(
     assert unheld(np.array(drop_costly_stops(ws, cover, path, want, 0, params.jump_mm)[1:])) == 0
     index = cKDTree(stops).query(kept)
     assert (index[0] < 1e-12).all() and (np.diff(index[1]) > 0).all()  # a subsequence of the first stops
+
+    def each(p):
+        tips = transform_points(ws.robot_to_ras, robot.fk(p))
+        direct = (np.linalg.norm(np.diff(tips, axis=0), axis=1) <= params.jump_mm) & ws.motions_valid(p[:-1], p[1:])
+        (l1a, l2a), (l1b, l2b) = robot.lengths(p[:-1]), robot.lengths(p[1:])
+        turn = np.abs(robot.angle_difference(p[:-1, 2], p[1:, 2])) / robot.v_alpha
+        retract = (l2a + l2b) / robot.v_beta + np.maximum(np.abs(l1b - l1a) / robot.v_beta, turn)
+        return np.where(direct, robot.move_time(p[:-1], p[1:]), retract), direct
+
     before_q, after_q = np.vstack([start[None], stops]), np.vstack([start[None], kept])
-    assert robot.move_time(after_q[:-1], after_q[1:]).sum() < robot.move_time(before_q[:-1], before_q[1:]).sum() - 1.0
-    at = np.concatenate([[-1], index[1]])  # each waypoint's place in the first path (-1: the start)
-    joins = np.nonzero(np.diff(at) > 1)[0]
-    tips = transform_points(ws.robot_to_ras, robot.fk(after_q))
-    assert len(joins) and (np.linalg.norm(tips[joins + 1] - tips[joins], axis=1) <= params.jump_mm).all()
-    assert ws.motions_valid(after_q[joins], after_q[joins + 1]).all()
+    assert each(after_q)[0].sum() < each(before_q)[0].sum() - 1.0
+    # the cost the drops were weighed by is the same, move by move (off the axis, where a turn costs time),
+    # on the tour and on moves between stops in a shuffled order (most of them too long to run directly)
+    shuffled = stops[np.random.default_rng(0).permutation(len(stops))]
+    for p in (after_q, shuffled):
+        t, direct = each(p)
+        off = (robot.tip_offset(p[:-1]) > 1e-6) & (robot.tip_offset(p[1:]) > 1e-6)
+        assert np.allclose(moves_seconds(ws, p[:-1], p[1:], params.jump_mm)[off], t[off])
+    assert (~direct).sum() > 10

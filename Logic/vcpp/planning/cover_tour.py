@@ -51,7 +51,7 @@ from ..robot.entry import transform_points
 from .interface import Candidates
 from .metrics import moves_keep_margin, tips_keep_margin
 from .suction import SuctionGrid
-from .two_opt import path_seconds, shortest_order
+from .two_opt import moves_seconds, path_seconds, shortest_order
 from .workspace import Workspace
 
 #: The suction step at a stop that is reached and left with suction off (mm of ``l1``, ``l2`` or arc).
@@ -340,8 +340,9 @@ def drop_costly_stops(ws: Workspace, cover: SuctionGrid, path: list, want: np.nd
     """The tour ``path`` (pieces as :func:`relocate_stops` takes them) without the stops whose own voxels
     (``want`` voxels, padded flat mask, that no other stop's ball holds) cost the most seconds of motion
     each, while no stop's ball holds at most ``leave`` of the ``want`` voxels in all: the share the plan
-    may leave spent where it saves the most time, not on the greedy cover's last balls. A stop goes only
-    where its neighbours join by a move that runs directly (jump limit, motion check)."""
+    may leave spent where it saves the most time, not on the greedy cover's last balls. Each move is costed
+    as 2-opt costs it (:func:`.two_opt.moves_seconds`: a move that jumps too far or fails the motion check
+    runs through the retraction path), so dropping a stop far off saves its two retractions."""
     robot = ws.robot
     at = [i for i in range(1, len(path)) if path[i].ndim == 1]
     if not at:
@@ -362,17 +363,29 @@ def drop_costly_stops(ws: Workspace, cover: SuctionGrid, path: list, want: np.nd
     def entry_q(j):  # where the robot reaches piece j (a pass's entry)
         return path[j] if path[j].ndim == 1 else path[j][0]
 
+    seconds = {}  # (from piece, to piece) -> seconds of the move, as 2-opt costs it
+
+    def move_s(pairs):  # the seconds of the moves between pieces (j, k), exit of j to entry of k
+        todo = [pk for pk in pairs if pk not in seconds]
+        if todo:
+            t = moves_seconds(ws, np.array([exit_q(j) for j, _ in todo]), np.array([entry_q(k) for _, k in todo]),
+                              jump_mm)
+            seconds.update(zip(todo, t))
+        return [seconds[pk] for pk in pairs]
+
     def offer(i):  # (seconds saved per own voxel, own voxels, seconds saved) of dropping stop i
         own = int(np.count_nonzero(count[balls[i]] == 1))
-        a = exit_q(prv[i])
-        s = path[i]
-        if nxt[i] >= len(path):
-            saved = float(robot.move_time(a, s))
+        a, b = prv[i], nxt[i]
+        if b >= len(path):
+            saved = move_s([(a, i)])[0]
         else:
-            b = entry_q(nxt[i])
-            saved = float(robot.move_time(a, s) + robot.move_time(s, b) - robot.move_time(a, b))
+            t_in, t_out, t_join = move_s([(a, i), (i, b), (a, b)])
+            saved = t_in + t_out - t_join
         return saved / max(own, 0.5), own, saved
 
+    # every stop's three moves in one batch first (the motion checks), then one by one as neighbours change
+    move_s([(prv[i], i) for i in at] + [(i, nxt[i]) for i in at if nxt[i] < len(path)]
+           + [(prv[i], nxt[i]) for i in at if nxt[i] < len(path)])
     heap = []
     for i in at:
         rate, own, saved = offer(i)
@@ -389,8 +402,6 @@ def drop_costly_stops(ws: Workspace, cover: SuctionGrid, path: list, want: np.nd
             continue
         if heap and rate < -heap[0][0] - 1e-12:
             heapq.heappush(heap, (-rate, i))  # its neighbours or voxels changed: look again later
-            continue
-        if nxt[i] < len(path) and not ws.moves_run_directly(exit_q(prv[i]), entry_q(nxt[i]), jump_mm)[0]:
             continue
         count[balls[i]] -= 1
         budget -= own

@@ -338,7 +338,7 @@ def time_bound(swept_mm3: float, radius_mm: float, tip_speed_mm_s: float, est_ti
     """The fastest a tip moving at ``tip_speed_mm_s`` sweeps ``swept_mm3``: a ball of ``radius_mm`` sweeps
     pi r^2 v mm^3 a second at most (``sweep_bound_s``); ``time_over_bound`` = estimated / bound. The robot's
     tip can move faster than one tube's limit (turning the inner tube, or the tubes sliding against each
-    other), so a plan may come under 1: the bound is the issue's yardstick at the paper's tip speed."""
+    other), so a plan may come under 1: the bound is a yardstick at the paper's tip speed, not a floor."""
     rate = np.pi * radius_mm ** 2 * tip_speed_mm_s
     if rate <= 0 or swept_mm3 <= 0:  # nothing swept: no bound to hold a time against
         return {"sweep_bound_s": 0.0, "time_over_bound": None, "tip_speed_mm_s": float(tip_speed_mm_s)}

@@ -258,6 +258,30 @@ def path_seconds(ws: Workspace, q: np.ndarray, on_axis: np.ndarray, jump_mm: flo
                          float(jump_mm)))
 
 
+@njit(cache=True)
+def _pairs_s(q, tips, l1, l2, on_axis, config, bad, v_beta, v_alpha, free, jump):  # pragma: no cover - compiled
+    """Seconds of the moves ``q[2 i] -> q[2 i + 1]``, each as :func:`_move_s` costs it."""
+    out = np.empty(q.shape[0] // 2)
+    for i in range(out.shape[0]):
+        out[i] = _move_s(q, tips, l1, l2, on_axis, config, bad, 2 * i, 2 * i + 1, v_beta, v_alpha, free, jump)
+    return out
+
+
+def moves_seconds(ws: Workspace, q_from: np.ndarray, q_to: np.ndarray, jump_mm: float) -> np.ndarray:
+    """Seconds of each move ``q_from[i] -> q_to[i]`` as 2-opt costs it (:func:`_move_s`): direct at the
+    velocity limits, or the retraction path where it jumps over ``jump_mm`` or fails the motion check
+    (a tip on the axis takes any rotation)."""
+    robot = ws.robot
+    q_from, q_to = np.atleast_2d(q_from), np.atleast_2d(q_to)
+    q = np.ascontiguousarray(np.stack([q_from, q_to], axis=1).reshape(-1, 3), dtype=float)
+    i = np.arange(len(q_from))
+    bad = (2 * i * len(q) + 2 * i + 1)[~ws.moves_run_directly(q_from, q_to, jump_mm)]  # keys as _move_s reads them
+    l1, l2 = (np.ascontiguousarray(x) for x in robot.lengths(q))
+    on_axis = np.ascontiguousarray(robot.tip_offset(q) < 1e-6)
+    return _pairs_s(q, np.ascontiguousarray(robot.fk(q)), l1, l2, on_axis, np.arange(len(q)), bad.astype(np.int64),
+                    robot.v_beta, robot.v_alpha, robot.free_rotation, float(jump_mm))
+
+
 def ordered_path(ends: np.ndarray, order: np.ndarray, flipped: np.ndarray) -> np.ndarray:
     """The configurations of the pieces ``ends`` (m, 2, 3) in ``order``, each flipped piece exit first:
     (2 m, 3), entry and exit of each piece in turn."""
