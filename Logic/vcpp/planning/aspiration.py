@@ -30,7 +30,7 @@ whole path, so the tip need not stop at every voxel centre, and a move sweeps as
 
 Before the stops and the one order (a greedy path alone after axis-parallel passes, in their
 boustrophedon order) the plans took 3.1-10.9x the sweep bound on the shipped cases at 2 and 3 mm
-suction; now 1.3-2.8x, the in-margin sweep within 0.06 points of VCPP's or above it; at the 2 and 3 mm
+suction; now 1.3-2.7x, the in-margin sweep within 0.12 points of VCPP's or above it; at the 2 and 3 mm
 margins with 2 mm suction 1.36-2.32x (docs/notes.md).
 
 The motion assembly is the shared one (:mod:`.planner`): the passes run directly, other moves

@@ -24,8 +24,9 @@ near one particular rim voxel reaches. Growing a path into it move by move (the 
   in-margin sweep within -0.1 to +0.5 points of before.
 * **The share left, spent on time** (:func:`drop_costly_stops`): the cover runs until nothing is left;
   in each cycle, after the moves, the stops whose own voxels cost the most seconds each go while at
-  most ``leave`` voxels go in all (the greedy cover's last balls are cheap as often as not). 1.70 ->
-  1.66x the bound on the 28 margin runs, better on 27 of them, the in-margin sweep within 0.4 points.
+  most ``leave`` voxels go in all (the greedy cover's last balls are cheap as often as not), each
+  move costed as 2-opt costs it (a far stop's retractions count). 1.70 -> 1.66x the bound on the 28
+  margin runs, better on all of them, the in-margin sweep -0.4 to +0.1 points.
 * **Suction steps**: a stop whose moves in and out both leave the margin runs them with suction off
   and would sweep nothing; it gets a step of :data:`STEP_MM` (in a tube's length, of arc, or in two
   or three of them) inside the margin with suction on. The
@@ -36,7 +37,7 @@ Measured against the greedy path alone after the same passes (the 14 shipped cas
 suction, docs/notes.md): the time over the sweep bound 3.1-10.9 -> 2.5-7.5 with the stops in sector
 order and 2-opt, 2.1-6.3 with the passes in the same order, faster on every one of the 28 runs for
 the same in-margin swept coverage or more (within 0.2 points). Since then (helices, shifted stops,
-kicks, moved stops) 1.3-2.8 on those runs (benchmarks/README.md).
+kicks, moved stops, the share spent on time) 1.3-2.7 on those runs (benchmarks/README.md).
 """
 
 from __future__ import annotations
