@@ -218,21 +218,27 @@ def test_passes_keep_their_ends_and_two_opt_finds_no_quicker_reversal(case7_tail
             assert between(trial) >= between(best) - 1e-9
 
 
+def _stops_in_sector_order(case7_tail, leave: int):
+    """What the passes left (padded flat mask), where stops may be, and the set cover's stops leaving at
+    most ``leave`` voxels, in sector order from the start (the tour before 2-opt)."""
+    prep, params, cand, cover, target, passes, swept = case7_tail[:7]
+    ws = prep.workspace
+    want = np.zeros(cover.size, bool)
+    want[target] = True
+    want[swept] = False
+    where = stop_candidates(ws, cand)
+    stops = where[cover_stops(ws, cover, where, want.copy(), want, leave)]
+    return want, where, stops[sector_order(ws, stops, float(cand.q[cand.start][2]), RADIUS)]
+
+
 def test_moving_the_stops_keeps_every_voxel_they_held_and_only_saves_time(case7_tail):
     """Stops of the set cover in sector order (the tour before 2-opt), moved by relocate_stops: the
     moved stops still hold every voxel the first ones held (a k-d tree over the voxel centres, the
     metric's distance rule), the moves take less time than before, each within the jump limit and
     passing the motion check, and every stop is one of the places a stop may be."""
     prep, params, cand, cover, target, passes, swept, leave, tour, n_stops, n_steps = case7_tail
-    ws = prep.workspace
-    robot = ws.robot
-    want = np.zeros(cover.size, bool)
-    want[target] = True
-    want[swept] = False
-    where = stop_candidates(ws, cand)
-    need = want.copy()
-    stops = where[cover_stops(ws, cover, where, need, want, leave)]
-    stops = stops[sector_order(ws, stops, float(cand.q[cand.start][2]), RADIUS)]
+    ws, robot = prep.workspace, prep.workspace.robot
+    want, where, stops = _stops_in_sector_order(case7_tail, leave)
     start = cand.q[cand.start]
     moved = relocate_stops(ws, cover, where, [np.stack([start, start])] + list(stops), want, params.jump_mm)
     assert np.allclose(moved[0], start) and all(p.ndim == 1 for p in moved[1:])
@@ -266,14 +272,8 @@ def test_dropping_the_costliest_stops_spends_only_the_share_and_only_saves_time(
     the jump limit that passes the motion check directly, any other through the retraction path: sheathe
     the curve, move the outer tube and turn, unsheathe). With no share, nothing is lost."""
     prep, params, cand, cover, target, passes, swept, leave, tour, n_stops, n_steps = case7_tail
-    ws = prep.workspace
-    robot = ws.robot
-    want = np.zeros(cover.size, bool)
-    want[target] = True
-    want[swept] = False
-    where = stop_candidates(ws, cand)
-    stops = where[cover_stops(ws, cover, where, want.copy(), want, 0)]
-    stops = stops[sector_order(ws, stops, float(cand.q[cand.start][2]), RADIUS)]
+    ws, robot = prep.workspace, prep.workspace.robot
+    want, where, stops = _stops_in_sector_order(case7_tail, 0)
     start = cand.q[cand.start]
     path = [np.stack([start, start])] + list(stops)
     kept = np.array(drop_costly_stops(ws, cover, path, want, leave, params.jump_mm)[1:])
