@@ -340,8 +340,8 @@ def drop_costly_stops(ws: Workspace, cover: SuctionGrid, path: list, want: np.nd
                       jump_mm: float) -> list:
     """The tour ``path`` (pieces as :func:`relocate_stops` takes them) without the stops whose own voxels
     (``want`` voxels, padded flat mask, that no other stop's ball holds) cost the most seconds of motion
-    each, while no stop's ball holds at most ``leave`` of the ``want`` voxels in all: the share the plan
-    may leave spent where it saves the most time, not on the greedy cover's last balls. Each move is costed
+    each, while at most ``leave`` of the ``want`` voxels are in no stop's ball: the share the plan may
+    leave spent where it saves the most time, not on the greedy cover's last balls. Each move is costed
     as 2-opt costs it (:func:`.two_opt.moves_seconds`: a move that jumps too far or fails the motion check
     runs through the retraction path), so dropping a stop far off saves its two retractions."""
     robot = ws.robot
