@@ -219,6 +219,34 @@ def suction_steps(ws: Workspace, q: np.ndarray, is_pass: np.ndarray) -> tuple[np
     return np.insert(q, at + 1, steps[found], axis=0), np.insert(is_pass, at, False), is_step
 
 
+def _exit(piece: np.ndarray) -> np.ndarray:
+    """Where the robot leaves a piece of a tour: a stop's configuration, a pass's exit."""
+    return piece if piece.ndim == 1 else piece[1]
+
+
+def _entry(piece: np.ndarray) -> np.ndarray:
+    """Where the robot reaches a piece of a tour: a stop's configuration, a pass's entry."""
+    return piece if piece.ndim == 1 else piece[0]
+
+
+def _stop_balls(ws: Workspace, cover: SuctionGrid, path: list, want: np.ndarray) -> tuple[list, np.ndarray]:
+    """Per piece of the tour ``path``: the ``want`` voxels (padded flat) its stop's ball holds (None for a
+    pass), and per voxel how many stops' balls hold it."""
+    balls = [None] * len(path)
+    at = [i for i, p in enumerate(path) if p.ndim == 1]
+    if at:
+        tips = transform_points(ws.robot_to_ras, ws.robot.fk(np.array([path[i] for i in at])))
+        starts, flat = cover.swept_each(tips, np.arange(len(at)), len(at))
+        for n, i in enumerate(at):
+            ball = flat[starts[n]:starts[n + 1]]
+            balls[i] = ball[want[ball]]
+    count = np.zeros(cover.size, np.int32)
+    for ball in balls:
+        if ball is not None:
+            count[ball] += 1
+    return balls, count
+
+
 def relocate_stops(ws: Workspace, cover: SuctionGrid, where: np.ndarray, path: list, want: np.ndarray,
                    jump_mm: float, rounds: int = 3) -> list:
     """The tour ``path`` (pieces in order: a configuration (3,) per stop, an entry and exit (2, 3) per
@@ -231,27 +259,13 @@ def relocate_stops(ws: Workspace, cover: SuctionGrid, where: np.ndarray, path: l
     w_tips = transform_points(to_ras, robot.fk(where))
     tree = cKDTree(w_tips)
     path = list(path)
-    balls = [None] * len(path)
-    at = [i for i, p in enumerate(path) if p.ndim == 1]
-    if at:
-        starts, flat = cover.swept_each(transform_points(to_ras, robot.fk(np.array([path[i] for i in at]))),
-                                        np.arange(len(at)), len(at))
-        for n, i in enumerate(at):
-            ball = flat[starts[n]:starts[n + 1]]
-            balls[i] = ball[want[ball]]
-    count = np.zeros(cover.size, np.int32)
-    for ball in balls:
-        if ball is not None:
-            count[ball] += 1
+    balls, count = _stop_balls(ws, cover, path, want)
 
     def seconds(a, c, b, has_b):  # the moves a[k] -> c[k] -> b[k] (where ``has_b``; else the path ends at c)
         return robot.move_time(a, c) + np.where(has_b, robot.move_time(c, b), 0.0)
 
     def around(i):  # the configurations before and after stop ``i`` (None after the path's end)
-        prev = path[i - 1]
-        nxt = path[i + 1] if i + 1 < len(path) else None
-        return (prev if prev.ndim == 1 else prev[1],
-                None if nxt is None else nxt if nxt.ndim == 1 else nxt[0])
+        return _exit(path[i - 1]), _entry(path[i + 1]) if i + 1 < len(path) else None
 
     for _ in range(rounds):
         # every stop's quicker places first (their moves checked in one batch), then taken one by one
@@ -344,33 +358,20 @@ def drop_costly_stops(ws: Workspace, cover: SuctionGrid, path: list, want: np.nd
     leave spent where it saves the most time, not on the greedy cover's last balls. Each move is costed
     as 2-opt costs it (:func:`.two_opt.moves_seconds`: a move that jumps too far or fails the motion check
     runs through the retraction path), so dropping a stop far off saves its two retractions."""
-    robot = ws.robot
     at = [i for i in range(1, len(path)) if path[i].ndim == 1]
     if not at:
         return path
-    starts, flat = cover.swept_each(transform_points(ws.robot_to_ras, robot.fk(np.array([path[i] for i in at]))),
-                                    np.arange(len(at)), len(at))
-    balls = {i: flat[starts[n]:starts[n + 1]][want[flat[starts[n]:starts[n + 1]]]] for n, i in enumerate(at)}
-    count = np.zeros(cover.size, np.int32)
-    for ball in balls.values():
-        count[ball] += 1
+    balls, count = _stop_balls(ws, cover, path, want)
     budget = leave - int(np.count_nonzero(want & (count == 0)))  # what the stops leave already
     prv = list(range(-1, len(path) - 1))
     nxt = list(range(1, len(path) + 1))
-
-    def exit_q(j):  # where the robot leaves piece j (a pass's exit)
-        return path[j] if path[j].ndim == 1 else path[j][1]
-
-    def entry_q(j):  # where the robot reaches piece j (a pass's entry)
-        return path[j] if path[j].ndim == 1 else path[j][0]
-
     seconds = {}  # (from piece, to piece) -> seconds of the move, as 2-opt costs it
 
     def move_s(pairs):  # the seconds of the moves between pieces (j, k), exit of j to entry of k
         todo = [pk for pk in pairs if pk not in seconds]
         if todo:
-            t = moves_seconds(ws, np.array([exit_q(j) for j, _ in todo]), np.array([entry_q(k) for _, k in todo]),
-                              jump_mm)
+            t = moves_seconds(ws, np.array([_exit(path[j]) for j, _ in todo]),
+                              np.array([_entry(path[k]) for _, k in todo]), jump_mm)
             seconds.update(zip(todo, t))
         return [seconds[pk] for pk in pairs]
 
