@@ -159,7 +159,7 @@ def warm_up() -> None:
     moves_inside(q[:1], q[1:], np.array([0.1]), np.array([3]), 160.0, 160.0, 53.4, 1 / 17, M, mask, 3, 0.5, 10.0)
     path_length(q[:1], q[1:], np.array([0.1]), np.array([3]), 160.0, 160.0, 53.4, 1 / 17)
     greedy_order(q, np.zeros(2), np.ones(2, bool), np.zeros(2, int), np.arange(2), 0, defaults.WEIGHTS, True)
-    from .two_opt import _kicked_two_opt, _path_s, _two_opt
+    from .two_opt import _kicked_two_opt, _pairs_s, _two_opt
 
     _two_opt(np.arange(1), np.zeros(1, np.int64), np.array([[1], [0]]), np.zeros(1, np.bool_), q, np.zeros((2, 3)),
              np.zeros(2), np.zeros(2), np.zeros(2, np.bool_), np.arange(2), np.zeros(0, np.int64), 2.5, 0.15, True,
@@ -167,8 +167,8 @@ def warm_up() -> None:
     _kicked_two_opt(np.arange(1), np.zeros(1, np.int64), np.array([[1], [0]]), np.zeros(1, np.bool_), q,
                     np.zeros((2, 3)), np.zeros(2), np.zeros(2), np.zeros(2, np.bool_), np.arange(2),
                     np.zeros(0, np.int64), 2.5, 0.15, True, 15.0, 1, 1, 1, 0)
-    _path_s(q, np.zeros((2, 3)), np.zeros(2), np.zeros(2), np.zeros(2, np.bool_), np.arange(2), np.zeros(0, np.int64),
-            2.5, 0.15, True, 15.0)
+    _pairs_s(q, np.zeros((2, 3)), np.zeros(2), np.zeros(2), np.zeros(2, np.bool_), np.arange(2), np.zeros(0, np.int64),
+             2.5, 0.15, True, 15.0)
     from ..volume.grid import VoxelGrid, sample_masks_onto
     from .suction import SuctionGrid, swept_exact
 

@@ -233,32 +233,6 @@ def shortest_order(ws: Workspace, ends: np.ndarray, on_axis: np.ndarray, jump_mm
 
 
 @njit(cache=True)
-def _path_s(q, tips, l1, l2, on_axis, config, bad, v_beta, v_alpha, free, jump):  # pragma: no cover - compiled
-    """Seconds of the moves ``q[i] -> q[i + 1]`` of a path, each as :func:`_move_s` costs it."""
-    total = 0.0
-    for i in range(q.shape[0] - 1):
-        total += _move_s(q, tips, l1, l2, on_axis, config, bad, i, i + 1, v_beta, v_alpha, free, jump)
-    return total
-
-
-def path_seconds(ws: Workspace, q: np.ndarray, on_axis: np.ndarray, jump_mm: float) -> float:
-    """Seconds of the moves of the path ``q`` (n, 3) as 2-opt costs them (:func:`_move_s`): direct at the
-    velocity limits, or the retraction path where a move jumps over ``jump_mm`` or fails the motion
-    check; ``on_axis`` (n,): configurations whose tip is on the axis (their rotation is free)."""
-    robot = ws.robot
-    n = len(q)
-    if n < 2:
-        return 0.0
-    q = np.ascontiguousarray(q, dtype=float)
-    i = np.arange(n - 1)
-    bad = (i * n + i + 1)[~ws.moves_run_directly(q[:-1], q[1:], jump_mm)]  # keys as _move_s reads them
-    l1, l2 = (np.ascontiguousarray(x) for x in robot.lengths(q))
-    return float(_path_s(q, np.ascontiguousarray(robot.fk(q)), l1, l2, np.ascontiguousarray(on_axis, dtype=np.bool_),
-                         np.arange(n), bad.astype(np.int64), robot.v_beta, robot.v_alpha, robot.free_rotation,
-                         float(jump_mm)))
-
-
-@njit(cache=True)
 def _pairs_s(q, tips, l1, l2, on_axis, config, bad, v_beta, v_alpha, free, jump):  # pragma: no cover - compiled
     """Seconds of the moves ``q[2 i] -> q[2 i + 1]``, each as :func:`_move_s` costs it."""
     out = np.empty(q.shape[0] // 2)
@@ -267,19 +241,30 @@ def _pairs_s(q, tips, l1, l2, on_axis, config, bad, v_beta, v_alpha, free, jump)
     return out
 
 
-def moves_seconds(ws: Workspace, q_from: np.ndarray, q_to: np.ndarray, jump_mm: float) -> np.ndarray:
+def moves_seconds(ws: Workspace, q_from: np.ndarray, q_to: np.ndarray, jump_mm: float,
+                  on_axis: np.ndarray | None = None) -> np.ndarray:
     """Seconds of each move ``q_from[i] -> q_to[i]`` as 2-opt costs it (:func:`_move_s`): direct at the
-    velocity limits, or the retraction path where it jumps over ``jump_mm`` or fails the motion check
-    (a tip on the axis takes any rotation)."""
+    velocity limits, or the retraction path where it jumps over ``jump_mm`` or fails the motion check.
+    ``on_axis`` (n, 2): whether each move's start and end take any rotation (a tip on the axis; default:
+    every end whose tip is on the axis)."""
     robot = ws.robot
     q_from, q_to = np.atleast_2d(q_from), np.atleast_2d(q_to)
     q = np.ascontiguousarray(np.stack([q_from, q_to], axis=1).reshape(-1, 3), dtype=float)
     i = np.arange(len(q_from))
     bad = (2 * i * len(q) + 2 * i + 1)[~ws.moves_run_directly(q_from, q_to, jump_mm)]  # keys as _move_s reads them
     l1, l2 = (np.ascontiguousarray(x) for x in robot.lengths(q))
-    on_axis = np.ascontiguousarray(robot.tip_offset(q) < 1e-6)
-    return _pairs_s(q, np.ascontiguousarray(robot.fk(q)), l1, l2, on_axis, np.arange(len(q)), bad.astype(np.int64),
-                    robot.v_beta, robot.v_alpha, robot.free_rotation, float(jump_mm))
+    free_turn = robot.tip_offset(q) < 1e-6 if on_axis is None else np.asarray(on_axis, bool).reshape(-1)
+    return _pairs_s(q, np.ascontiguousarray(robot.fk(q)), l1, l2, np.ascontiguousarray(free_turn), np.arange(len(q)),
+                    bad.astype(np.int64), robot.v_beta, robot.v_alpha, robot.free_rotation, float(jump_mm))
+
+
+def path_seconds(ws: Workspace, q: np.ndarray, on_axis: np.ndarray, jump_mm: float) -> float:
+    """Seconds of the moves of the path ``q`` (n, 3) as 2-opt costs them (:func:`moves_seconds`);
+    ``on_axis`` (n,): configurations whose tip is on the axis (their rotation is free)."""
+    if len(q) < 2:
+        return 0.0
+    on_axis = np.asarray(on_axis, bool)
+    return float(moves_seconds(ws, q[:-1], q[1:], jump_mm, np.stack([on_axis[:-1], on_axis[1:]], axis=1)).sum())
 
 
 def ordered_path(ends: np.ndarray, order: np.ndarray, flipped: np.ndarray) -> np.ndarray:
